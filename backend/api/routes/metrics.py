@@ -1,4 +1,5 @@
-"""Prometheus metrics."""
+"""Prometheus metrics: the ingest's (frames by outcome, every rejection reason, faults) and the API's
+(refusals by reason, responses, database errors)."""
 
 from __future__ import annotations
 
@@ -12,4 +13,7 @@ router = APIRouter(tags=["health"])
 def metrics(request: Request) -> PlainTextResponse:
     ingest = getattr(request.app.state, "ingest", None)
     body = ingest.metrics.prometheus() if ingest is not None else "# no ingest in this process\n"
+    api_metrics = getattr(request.app.state, "api_metrics", None)
+    if api_metrics is not None:
+        body += api_metrics.prometheus()
     return PlainTextResponse(body, media_type="text/plain; version=0.0.4")
