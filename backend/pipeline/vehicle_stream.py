@@ -3,6 +3,10 @@
 Sequence accounting follows wire-format.md: a new ``boot_id`` starts a new sequence; a gap in
 ``seq`` counts the frames missing; where more than ``max_gap_s`` of data is missing, or time
 runs backwards, the estimators' windows restart instead of bridging the gap.
+
+Every accepted frame also goes through the vehicle's sensor-health tracker (when it has one):
+the channels it declares unusable are withheld from the estimators, so those that need them
+abstain. Sensor health is not reset by gaps or new boots: a broken sensor stays broken.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ import numpy as np
 from backend.codec import Frame, travel_channels
 from backend.network.matching import MapMatcher
 from backend.pipeline.placement import VehicleTrack, fix_of
+from backend.pipeline.sensor_health import VehicleHealthTracker
 from estimator.estimation.base import SampleBlock
 from estimator.estimation.vehicle import VehicleEstimators
 
@@ -64,6 +69,7 @@ class VehicleStream:
     estimators: VehicleEstimators
     matcher: MapMatcher | None
     max_gap_s: float = 2.0
+    health: VehicleHealthTracker | None = None
     counters: StreamCounters = field(default_factory=StreamCounters)
     _track: VehicleTrack = field(init=False)
     _last: _Sequence | None = field(init=False, default=None)
@@ -82,6 +88,7 @@ class VehicleStream:
         )
         if placed.line_id is None:
             self.counters.off_map += 1
+        unusable = self.health.update(frame) if self.health is not None else frozenset()
         block = SampleBlock(
             frame.t0_ns / NS,
             frame.rate_hz,
@@ -89,7 +96,7 @@ class VehicleStream:
             {name: values.astype(np.float64) for name, values in travel_channels(frame).items()},
         )
         records = []
-        for fused in self.estimators.push(block):
+        for fused in self.estimators.push(block, unusable):
             where = self._track.at(fused.time_s)
             records.append(
                 EstimateRecord(

@@ -75,7 +75,8 @@ class Indication:
         excited); 0 with ``mu`` NaN means abstained.
     reason : str or None
         Why it abstained (``"window"``, ``"speed"``, ``"channels"``, ``"rate"``, ``"curve"``,
-        ``"excitation"``, ``"uncalibrated"``), or None.
+        ``"excitation"``, ``"uncalibrated"``, ``"sensor_health"``: a channel it needs was declared
+        unusable, see :mod:`estimator.health`), or None.
     speed_mps : float
         Mean speed over the window [m/s].
     """

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from collections.abc import Callable, Collection, Mapping
+from dataclasses import dataclass, replace
 
 from estimator.estimation.base import Estimator, Indication, SampleBlock
 from estimator.estimation.calibration_set import CalibrationSet
@@ -18,6 +18,8 @@ from estimator.estimation.fusion import Contribution, FusedEstimate, fuse
 from estimator.vehicles.params import VehicleParams
 
 HISTORY = 24  # indications kept per estimator, seconds
+#: Abstention reason of an estimator that needs a channel the sensor-health checks took out.
+SENSOR_HEALTH = "sensor_health"
 MATCH_TOLERANCE_S = 0.75
 
 EstimatorFactory = Callable[[VehicleParams, object], Estimator]
@@ -63,10 +65,29 @@ class VehicleEstimators:
         self._first_t0 = None
         self._next_s = math.inf
 
-    def push(self, block: SampleBlock) -> list[FusedEstimate]:
+    def push(self, block: SampleBlock, unusable: Collection[str] = frozenset()) -> list[FusedEstimate]:
+        """Feed one block to every estimator; return the fused estimates it completes.
+
+        Parameters
+        ----------
+        block : SampleBlock
+            One frame's samples, travel order.
+        unusable : collection of str
+            Channels (travel order) the sensor-health checks declared unusable: they are taken
+            out of the block, so every estimator that needs one abstains (reason
+            ``"sensor_health"``) and restarts its windows, while the others, and the fusion of
+            what remains, carry on.
+        """
+        dropped = frozenset(unusable) & block.channels.keys()
+        if dropped:
+            block = SampleBlock(block.t0_s, block.rate_hz, block.speed_mps,
+                                {name: values for name, values in block.channels.items() if name not in dropped})
         for name, estimator in self._estimators.items():
-            self.latest[name] = estimator.push(block)
-            self._history[name].extend(self.latest[name])
+            indications = estimator.push(block)
+            if dropped:
+                indications = [replace(i, reason=SENSOR_HEALTH) if i.reason == "channels" else i for i in indications]
+            self.latest[name] = indications
+            self._history[name].extend(indications)
         if self._first_t0 is None:
             self._first_t0 = block.t0_s
             self._next_s = block.t0_s + self._lag  # first centre once the longest window is full
