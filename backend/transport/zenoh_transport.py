@@ -18,18 +18,30 @@ class TransportError(RuntimeError):
     """The Zenoh session could not be opened (bad endpoint, port in use, …)."""
 
 
-def zenoh_config(mode: Mode, *, listen: Sequence[str] = (), connect: Sequence[str] = ()) -> zenoh.Config:
+def zenoh_config(
+    mode: Mode, *, listen: Sequence[str] = (), connect: Sequence[str] = (), base: zenoh.Config | None = None
+) -> zenoh.Config:
     """A session config with explicit endpoints and multicast scouting off.
 
     Scouting is off so that a process only ever talks to the endpoints it was given: tests on
     loopback cannot find each other by accident, and a vehicle never joins a stray router.
+    ``base`` (an operator's file, backend/transport/zenoh_config.py: TLS, credentials, access
+    control) is updated in place: the mode is the command's, and endpoints given here replace
+    the file's, which are kept when none are given.
     """
-    config = zenoh.Config()
+    config = base if base is not None else zenoh.Config()
     config.insert_json5("mode", json.dumps(mode))
-    config.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    config.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if base is None or listen:
+        config.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if base is None or connect:
+        config.insert_json5("connect/endpoints", json.dumps(list(connect)))
     config.insert_json5("scouting/multicast/enabled", "false")
     return config
+
+
+def _endpoints(config: zenoh.Config, which: str, mode: Mode) -> list[str]:
+    value = json.loads(config.get_json(f"{which}/endpoints"))  # a list, or one list per mode
+    return list(value) if isinstance(value, list) else list(value.get(mode, []))
 
 
 class _Undeclaring:
@@ -47,11 +59,18 @@ class _Undeclaring:
 class ZenohTransport:
     """A Zenoh session: frames put reliably with blocking congestion control (wire-format.md)."""
 
-    def __init__(self, mode: Mode, *, listen: Sequence[str] = (), connect: Sequence[str] = ()) -> None:
+    def __init__(
+        self, mode: Mode, *, listen: Sequence[str] = (), connect: Sequence[str] = (), config: zenoh.Config | None = None
+    ) -> None:
         try:
-            self._session = zenoh.open(zenoh_config(mode, listen=listen, connect=connect))
+            session_config = zenoh_config(mode, listen=listen, connect=connect, base=config)
         except zenoh.ZError as exc:
-            raise TransportError(f"cannot open a Zenoh {mode} session (listen={list(listen)}, connect={list(connect)}): {exc}") from None
+            raise TransportError(f"bad Zenoh endpoint (listen={list(listen)}, connect={list(connect)}): {exc}") from None
+        try:
+            self._session = zenoh.open(session_config)
+        except zenoh.ZError as exc:
+            used = {which: _endpoints(session_config, which, mode) for which in ("listen", "connect")}
+            raise TransportError(f"cannot open a Zenoh {mode} session (listen={used['listen']}, connect={used['connect']}): {exc}") from None
         self.mode = mode
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._lock = threading.Lock()
