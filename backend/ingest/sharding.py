@@ -1,0 +1,111 @@
+"""An ingest worker's place in a shard group: the transport wrapper wired to the frame ledger.
+
+The ledger is the one the sink claims frames in (backend/storage/ledger.py): a takeover asks it
+which of the frames it buffered the old owner already stored, and replays only the others.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import socket
+from collections.abc import Sequence
+
+from sqlalchemy import Engine, event, select, tuple_
+from sqlalchemy.orm import Session, sessionmaker
+
+from backend.storage.models import FrameLedgerEntry, FrameLedgerRange, Vehicle
+from backend.transport.base import Transport
+from backend.transport.sharded import FrameId, ShardedTransport, StoredLookup
+from estimator.estimation.vehicle import EstimatorSpec
+
+LOOKUP_CHUNK = 500  # frame ids per IN list
+
+
+def default_worker_id() -> str:
+    """``<host>-<pid>``, reduced to the characters a key chunk may hold."""
+    host = re.sub(r"[^A-Za-z0-9_.-]", "_", socket.gethostname())[:48] or "host"
+    return f"{host}-{os.getpid()}"
+
+
+def sqlite_writers_take_turns(engine: Engine) -> None:
+    """On SQLite, begin every transaction of ``engine`` with ``BEGIN IMMEDIATE``.
+
+    A batch reads (vehicle row, ledger ranges) before it writes. Under the driver's default
+    deferred transactions, a second process that committed in between makes the first one's
+    write fail at once with "database is locked" (its read snapshot is stale; the busy timeout
+    does not apply), and the batch's frames are lost. Taking the write lock at BEGIN makes
+    workers wait their turn (up to the busy timeout) instead. Call it right after creating the
+    engine of an ingest process that shares its SQLite file with another writer.
+    """
+    if engine.dialect.name != "sqlite":
+        return
+
+    @event.listens_for(engine, "connect")
+    def _driver_leaves_transactions_to_us(dbapi_connection, _record) -> None:  # type: ignore[no-untyped-def]
+        dbapi_connection.isolation_level = None
+
+    @event.listens_for(engine, "begin")
+    def _begin_immediate(connection) -> None:  # type: ignore[no-untyped-def]
+        connection.exec_driver_sql("BEGIN IMMEDIATE")
+
+
+def stored_frames(session: Session, fleet: str, vehicle_id: str, ids: Sequence[FrameId]) -> set[FrameId]:
+    """Which of a vehicle's frames the ledger holds (per-frame rows or compacted ranges)."""
+    pk = session.scalar(select(Vehicle.id).where(Vehicle.fleet == fleet, Vehicle.vehicle_id == vehicle_id))
+    if pk is None or not ids:
+        return set()
+    found: set[FrameId] = set()
+    unique = sorted(set(ids))
+    for start in range(0, len(unique), LOOKUP_CHUNK):
+        chunk = unique[start:start + LOOKUP_CHUNK]
+        rows = session.execute(
+            select(FrameLedgerEntry.boot_id, FrameLedgerEntry.seq).where(
+                FrameLedgerEntry.vehicle_pk == pk, tuple_(FrameLedgerEntry.boot_id, FrameLedgerEntry.seq).in_(chunk)
+            )
+        )
+        found.update((row.boot_id, row.seq) for row in rows)
+    boots = {boot for boot, _ in unique}
+    ranges = session.execute(
+        select(FrameLedgerRange.boot_id, FrameLedgerRange.seq_first, FrameLedgerRange.seq_last).where(
+            FrameLedgerRange.vehicle_pk == pk, FrameLedgerRange.boot_id.in_(boots)
+        )
+    ).all()
+    found.update((b, s) for b, s in unique for r in ranges if r.boot_id == b and r.seq_first <= s <= r.seq_last)
+    return found
+
+
+def ledger_lookup(sessions: sessionmaker[Session]) -> StoredLookup:
+    """:data:`StoredLookup` on the database (one short read transaction per takeover)."""
+
+    def lookup(fleet: str, vehicle_id: str, ids: Sequence[FrameId]) -> set[FrameId]:
+        with sessions() as session:
+            return stored_frames(session, fleet, vehicle_id, ids)
+
+    return lookup
+
+
+def warmup_per_takeover(specs: Sequence[EstimatorSpec]) -> float:
+    """Estimate-seconds one hand-over costs, s: one longest window.
+
+    The fused estimate of a second needs the longest window centred on it: the old owner's
+    last half-window never completes, and the new owner's first estimate waits half a window.
+    """
+    return max((spec.window_s for spec in specs), default=0.0)
+
+
+def shard_transport(
+    upstream: Transport,
+    sessions: sessionmaker[Session],
+    specs: Sequence[EstimatorSpec],
+    *,
+    group: str,
+    worker_id: str | None = None,
+    buffer_s: float = 15.0,
+    handover_delay_s: float = 1.0,
+) -> ShardedTransport:
+    """The transport an ingest worker of ``group`` hands to its :class:`IngestService`."""
+    return ShardedTransport(
+        upstream, group, worker_id or default_worker_id(), buffer_s=buffer_s, handover_delay_s=handover_delay_s,
+        already_stored=ledger_lookup(sessions), warmup_s_per_takeover=warmup_per_takeover(specs),
+    )
