@@ -5,6 +5,7 @@ from __future__ import annotations
 from alembic import context
 from sqlalchemy import Connection
 
+from backend.storage import partitions
 from backend.storage.db import make_engine
 from backend.storage.models import Base
 
@@ -17,6 +18,7 @@ def _run(connection: Connection) -> None:
         target_metadata=target_metadata,
         render_as_batch=connection.dialect.name == "sqlite",  # SQLite alters tables by copying
         compare_type=True,
+        include_name=partitions.include_name,  # day partitions of estimates are made at run time
     )
     with context.begin_transaction():
         context.run_migrations()

@@ -1,6 +1,6 @@
 from sqlalchemy import inspect
 
-from backend.storage import migrate
+from backend.storage import migrate, partitions
 from backend.storage.db import make_engine
 from backend.storage.models import Base
 
@@ -48,7 +48,9 @@ def test_autogenerate_finds_no_difference(database_url: str) -> None:
     engine = make_engine(database_url)
     try:
         with engine.connect() as connection:
-            diff = compare_metadata(MigrationContext.configure(connection, opts={"compare_type": True}), Base.metadata)
+            diff = compare_metadata(MigrationContext.configure(
+                connection, opts={"compare_type": True, "include_name": partitions.include_name}
+            ), Base.metadata)
         assert diff == []
     finally:
         engine.dispose()
