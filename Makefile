@@ -24,6 +24,7 @@ demo: $(STAMP)
 # The whole test suite, against SQLite and the local PostgreSQL server.
 test: $(STAMP)
 	bash .ci/ensure-services.sh
+	bash .ci/ensure-chromium.sh
 	$(BIN)/python -m pytest
 
 clean:

@@ -13,7 +13,10 @@ from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from backend.api.routes import adhesion, health, metrics, network, observations, segments, vehicles
+from backend.api.routes import (
+    adhesion, health, live, map_layers, metrics, network, observations, overlays, segments, summary, vehicles,
+)
+from backend.api.security.install import install_security
 from backend.core.config import Settings
 from backend.storage.db import make_engine, session_factory
 
@@ -21,8 +24,11 @@ FRONTEND_DIR = Path(__file__).resolve().parents[2] / "frontend"
 PLOTLY_JS = Path(plotly.__file__).resolve().parent / "package_data" / "plotly.min.js"
 
 
-def create_app(settings: Settings) -> FastAPI:
-    """Build the app for ``settings``; the engine is created here and disposed on shutdown."""
+def create_app(settings: Settings, *, bind_host: str | None = None) -> FastAPI:
+    """Build the app for ``settings``; the engine is created here and disposed on shutdown.
+
+    ``bind_host``: the address served on (None: in-process), for ``ADHESION_API_AUTH=auto``.
+    """
     engine = make_engine(settings.database_url)
 
     @asynccontextmanager
@@ -40,6 +46,7 @@ def create_app(settings: Settings) -> FastAPI:
     app.state.engine = engine
     app.state.session_factory = session_factory(engine)
     app.state.readiness_checks = []
+    install_security(app, settings, bind_host)  # tokens, headers, CORS, size and rate limits
 
     app.include_router(health.router)
     app.include_router(network.router)
@@ -48,6 +55,11 @@ def create_app(settings: Settings) -> FastAPI:
     app.include_router(observations.router)
     app.include_router(vehicles.router)
     app.include_router(metrics.router)
+    # The web map's own: overlays (gel sites, labels, mileposts), the KPI strip, the live stream.
+    app.include_router(overlays.router)
+    app.include_router(summary.router)
+    app.include_router(live.router)
+    app.include_router(map_layers.router)
 
     @app.exception_handler(RequestValidationError)
     async def _bad_parameters(_request: Request, exc: RequestValidationError) -> JSONResponse:

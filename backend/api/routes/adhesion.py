@@ -10,7 +10,7 @@ from fastapi import APIRouter, HTTPException, Query
 from backend.api.deps import SessionDep, SettingsDep
 from backend.api.params import DirectionParam, local_days, rollup_direction
 from backend.network.chainage import format_miles_chains
-from backend.storage import maps_store
+from backend.storage import hourly_map, maps_store
 from backend.storage.maps_store import EXPECTED_LOW_FRACTION
 from backend.storage.models import Segment
 from estimator.estimation.bands import band_of
@@ -42,6 +42,7 @@ def daily(
     session: SessionDep, settings: SettingsDep,
     date: Annotated[str, Query(description="local day, YYYY-MM-DD", pattern=r"^\d{4}-\d{2}-\d{2}$")],
     direction: DirectionQuery = None,
+    hour: Annotated[int | None, Query(ge=0, le=23, description="only this local hour (0-23); the whole day when absent")] = None,
 ) -> dict[str, Any]:
     try:
         day = dt.date.fromisoformat(date)
@@ -49,7 +50,11 @@ def daily(
         raise HTTPException(422, f"date must be a calendar date, got {date!r}") from None
     threshold = settings.low_adhesion_threshold
     features = []
-    for row in maps_store.daily(session, day, rollup_direction(direction), threshold):
+    if hour is None:
+        rows = maps_store.daily(session, day, rollup_direction(direction), threshold)
+    else:
+        rows = hourly_map.daily_hour(session, day, hour, rollup_direction(direction), threshold, settings.zone)
+    for row in rows:
         features.append({
             "type": "Feature", "id": row.segment.segment_id, "geometry": row.segment.geometry,
             "properties": {
@@ -62,7 +67,8 @@ def daily(
             },
         })
     return {"type": "FeatureCollection", "date": day.isoformat(), "timezone": settings.timezone,
-            "direction": direction.value if direction else "both", "low_threshold": threshold, "features": features}
+            "direction": direction.value if direction else "both", "hour": hour, "low_threshold": threshold,
+            "features": features}
 
 
 @router.get("/seasonal", summary="Segments over a period: how often adhesion was low")

@@ -1,0 +1,96 @@
+"""Lean queries behind the web map's layers: plain columns, no ORM objects, no geometry per view.
+
+The map draws the whole network (≈ 5 000 segments in the demo, ≈ 20 000 nationally) on every
+view. The GeoJSON endpoints carry each segment's geometry in every response and build ORM
+objects for every row, which costs seconds at that size; the map instead loads the geometry
+once (``network_rows``, passed through as stored JSON text) and then only the numbers of a view.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from dataclasses import dataclass
+
+from sqlalchemy import Text, case, cast, func, or_, select
+from sqlalchemy.orm import Session
+
+from backend.storage import histogram
+from backend.storage.maps_store import BASELINE_HALF_WIDTH_DAYS, BASELINE_YEARS
+from backend.storage.models import Segment, SegmentDayRollup, SegmentHourRollup
+
+
+@dataclass(frozen=True, slots=True)
+class NetworkRow:
+    segment_id: str
+    line_id: str
+    from_m: float
+    to_m: float
+    geometry_json: str  # the stored GeoJSON LineString, as text
+
+
+@dataclass(frozen=True, slots=True)
+class LayerRow:
+    """One observed segment in one view: the statistics the map colours and hovers."""
+
+    segment_id: str
+    mu_min: float
+    mu_p10: float
+    mu_median: float
+    n_obs: int
+    n_passes: int
+    n_vehicles: int
+    low_hours: int  # bit h set: local hour h's p10 μ was below the threshold
+
+
+def network_rows(session: Session) -> list[NetworkRow]:
+    """Active segments in line and chainage order, geometry as stored JSON text (not parsed)."""
+    query = (
+        select(Segment.segment_id, Segment.line_id, Segment.from_m, Segment.to_m, cast(Segment.geometry, Text))
+        .where(Segment.retired.is_(False))
+        .order_by(Segment.line_id, Segment.from_m)
+    )
+    return [NetworkRow(*row) for row in session.execute(query)]
+
+
+def day_rows(session: Session, day: dt.date, direction: str) -> list[LayerRow]:
+    r = SegmentDayRollup
+    query = select(r.segment_id, r.mu_min, r.mu_p10, r.mu_median, r.n_obs, r.n_passes, r.n_vehicles, r.low_hours).where(
+        r.local_day == day, r.direction == direction
+    )
+    return [LayerRow(*row) for row in session.execute(query)]
+
+
+def hour_rows(session: Session, day: dt.date, hour: int, direction: str, threshold: float,
+              vehicles: dict[str, set[int]]) -> list[LayerRow]:
+    """Segments observed in local ``hour`` of ``day``; ``vehicles``: distinct vehicles per segment
+    in that hour (``hourly_map.vehicles_in_hour``), since hour rollups cannot hold distinct counts."""
+    r = SegmentHourRollup
+    query = select(r.segment_id, r.mu_min, r.n_obs, r.n_passes, r.mu_hist).where(
+        r.local_day == day, r.hour == hour, r.direction == direction
+    )
+    out = []
+    for segment_id, mu_min, n_obs, n_passes, blob in session.execute(query):
+        counts = histogram.decode(blob)
+        p10 = histogram.quantile(counts, 0.1)
+        out.append(LayerRow(segment_id, mu_min, p10, histogram.quantile(counts, 0.5), n_obs, n_passes,
+                            len(vehicles.get(segment_id, ())), (1 << hour) if p10 < threshold else 0))
+    return out
+
+
+def baseline_counts(session: Session, day: dt.date, direction: str, threshold: float) -> dict[str, tuple[int, int]]:
+    """(days observed, days low) per segment around this date in earlier years, counted in SQL
+    over every segment at once; the same windows as ``maps_store.baselines``."""
+    windows = []
+    span = dt.timedelta(days=BASELINE_HALF_WIDTH_DAYS)
+    for years_back in range(1, BASELINE_YEARS + 1):
+        try:
+            centre = day.replace(year=day.year - years_back)
+        except ValueError:  # 29 February
+            centre = day.replace(year=day.year - years_back, day=28)
+        windows.append(SegmentDayRollup.local_day.between(centre - span, centre + span))
+    query = (
+        select(SegmentDayRollup.segment_id, func.count(), func.sum(case((SegmentDayRollup.mu_p10 < threshold, 1), else_=0)))
+        .where(SegmentDayRollup.direction == direction, or_(*windows))
+        .group_by(SegmentDayRollup.segment_id)
+    )
+    return {segment_id: (int(days), int(low or 0)) for segment_id, days, low in session.execute(query)}
