@@ -189,13 +189,16 @@ def main() -> None:
            "scoring as interfaces.md §4 (passes through 200 m segments; low = μ < 0.09; dry = μ ≥ 0.15).", "",
            "Test runs: unseen seeds, vehicles with ±10 % parameter mismatch, 60–200 km/h, gentle curves (R 2–5 km), "
            "leading end A or B, f4 or i2 payloads, MEMS sensors, low or high track disturbance, dry background "
-           "0.2–0.45 with leaf patches (μ 0.02–0.08) and wet stretches (0.12). Each slope setting has its own calibration runs.", ""]
+           "0.2–0.45 with leaf patches (μ 0.02–0.08) and wet stretches (0.12). Each slope setting has its own calibration runs.", "",
+           "How the fused value is weighted, what was tried, and why the mild setting's false alarms are physics: "
+           "[fusion.md](fusion.md).", ""]
     summary_json = {}
     for vehicle_class in args.classes:
         for label, slope in SLOPE_SETTINGS.items():
             with tempfile.TemporaryDirectory() as tmp:
                 scores, traces = evaluate(vehicle_class, slope, args.runs, Path(tmp))
             out += [f"## {vehicle_class}, low-adhesion slope assumption: {label}", "", *table(scores), ""]
+            print("\n".join(out[-len(scores) - 3:]), flush=True)
             summary_json[f"{vehicle_class} / {label}"] = {k: v.summary() for k, v in scores.items()}
             tag = f"{vehicle_class}_{'default' if slope is None else 'mild'}"
             run, records, _ = traces[0]

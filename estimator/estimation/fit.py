@@ -82,7 +82,14 @@ def _robust_sigma(residual: np.ndarray) -> float:
 
 
 def _conditional(pairs: list[tuple[float, float]], levels: np.ndarray, fallback: float) -> tuple[tuple[float, float, float], ...]:
-    """Per band of the estimated μ (nearest table level in ln μ): median and σ of ln(true/estimate)."""
+    """Per band of the estimated μ (nearest table level in ln μ): median and σ of ln(true/estimate).
+
+    The two end bands are never trusted more than the estimator as a whole (``fallback``, its
+    global σ): lookups are clamped there, so every second of the calibration runs *at* the end
+    level reads exactly that level and the band's in-sample spread collapses to the σ floor.
+    On the test set (docs/estimators/fusion.md) that made a quality-0.2 estimator
+    stuck at the dry end outweigh a good one twelve to one and miss leaf patches.
+    """
     estimates = np.log([e for e, _ in pairs])
     truths = np.log([t for _, t in pairs])
     band = np.argmin(np.abs(estimates[:, None] - np.log(levels)[None, :]), axis=1)
@@ -90,7 +97,10 @@ def _conditional(pairs: list[tuple[float, float]], levels: np.ndarray, fallback:
     for index, level in enumerate(levels):
         errors = truths[band == index] - estimates[band == index]
         if errors.size >= MIN_POINTS_PER_BAND:
-            out.append((float(level), float(np.median(errors)), _robust_sigma(errors)))
+            sigma = _robust_sigma(errors)
+            if index in (0, levels.size - 1):
+                sigma = max(sigma, fallback)
+            out.append((float(level), float(np.median(errors)), sigma))
         else:
             out.append((float(level), 0.0, max(fallback, 2 * SIGMA_FLOOR)))
     return tuple(out)

@@ -7,6 +7,11 @@ Before averaging, values that disagree with the weighted median by more than
 ``OUTLIER_SIGMAS`` of their own σ are dropped, so a single noise-dominated or saturated
 estimator cannot drag the result. Confidence combines the fused uncertainty (how narrow) with
 the agreement of the estimators that remain (how consistent).
+
+The σ are only as good as the calibration's: where a band's σ was degenerate (the clamped end
+bands, σ at the floor) one low-quality estimator outweighed all others. Accounting for the
+estimators' correlation (generalised least squares with covariances from the calibration runs)
+was measured and did not carry over to the held-out runs (docs/estimators/fusion.md).
 """
 
 from __future__ import annotations

@@ -41,6 +41,7 @@ construction.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -49,10 +50,11 @@ from typing import ClassVar
 import numba
 import numpy as np
 import numpy.typing as npt
-from scipy import linalg, signal
+from scipy import fft, linalg, signal
 
 from estimator.estimation.base import MIN_RATE_HZ, Indication, SampleBlock, abstain
 from estimator.estimation.calibration import CalibrationTable
+from estimator.estimation.signals import SosBank
 from estimator.estimation.wheelset_model import WheelsetModel, leading_wheelset_model
 from estimator.estimation.windows import MovingMeanSquare
 from estimator.vehicles.params import VehicleParams
@@ -96,6 +98,12 @@ def band_pass_integrator_sos(rate_hz: float, f_low_hz: float, f_high_hz: float, 
         raise ValueError("power must be -2, -1, 0 or 1")
     if not 0 < f_low_hz < f_high_hz < rate_hz / 2:
         raise ValueError("need 0 < f_low < f_high < rate/2")
+    # Designed once per process: every reset of every vehicle's estimator rebuilds its filters.
+    return _band_pass_integrator_sos(float(rate_hz), float(f_low_hz), float(f_high_hz), int(power)).copy()
+
+
+@functools.lru_cache(maxsize=64)
+def _band_pass_integrator_sos(rate_hz: float, f_low_hz: float, f_high_hz: float, power: int) -> FloatArray:
     z_hp, p_hp, k_hp = signal.butter(3, 2 * math.pi * f_low_hz, "high", analog=True, output="zpk")
     _, p_lp, k_lp = signal.butter(2, 2 * math.pi * f_high_hz, "low", analog=True, output="zpk")
     n_zeros = len(z_hp) + power  # the high-pass's zeros at s = 0, minus one per integration
@@ -103,20 +111,6 @@ def band_pass_integrator_sos(rate_hz: float, f_low_hz: float, f_high_hz: float, 
     poles = np.concatenate([p_hp, p_lp])
     z_d, p_d, k_d = signal.bilinear_zpk(zeros, poles, k_hp * k_lp, rate_hz)
     return signal.zpk2sos(z_d, p_d, k_d)
-
-
-class _SosFilter:
-    """A stateful SOS filter, started in steady state on its first sample (a bias gives no step)."""
-
-    def __init__(self, sos: FloatArray) -> None:
-        self.sos = sos
-        self._zi: FloatArray | None = None
-
-    def __call__(self, x: FloatArray) -> FloatArray:
-        if self._zi is None:
-            self._zi = signal.sosfilt_zi(self.sos) * x[0]
-        y, self._zi = signal.sosfilt(self.sos, x, zi=self._zi)
-        return y
 
 
 #: Band (fractions of the sample rate) where each channel's white-noise floor is measured.
@@ -133,9 +127,25 @@ def band_periodogram(x: FloatArray, rate_hz: float) -> FloatArray:
     one-sided density ``S`` is converted to per-sample variance ``S f_s / 2``.
     """
     x = np.asarray(x, np.float64)
-    f, p = signal.welch(np.diff(x), fs=rate_hz, nperseg=x.size - 1, detrend="constant")
-    band = (f >= NOISE_BAND[0] * rate_hz) & (f <= NOISE_BAND[1] * rate_hz)
-    return p[band] / (2 * np.sin(np.pi * f[band] / rate_hz)) ** 2 * rate_hz / 2
+    d = np.diff(x)
+    if d.size < 8:  # too short for a band: scipy's own handling of tiny segments
+        f, p = signal.welch(d, fs=rate_hz, nperseg=d.size, detrend="constant")
+        band = (f >= NOISE_BAND[0] * rate_hz) & (f <= NOISE_BAND[1] * rate_hz)
+        return p[band] / (2 * np.sin(np.pi * f[band] / rate_hz)) ** 2 * rate_hz / 2
+    # The same one-segment Welch estimate (Hann, constant detrend, one-sided density), computed
+    # directly: scipy.signal.welch's set-up costs ten times the FFT of 200 samples.
+    window, scale, band, whitening = _periodogram_plan(d.size, float(rate_hz))
+    spectrum = fft.rfft((d - d.mean()) * window)[band]
+    return (spectrum.real**2 + spectrum.imag**2) * scale / whitening * rate_hz / 2
+
+
+@functools.lru_cache(maxsize=32)
+def _periodogram_plan(n: int, rate_hz: float) -> tuple[FloatArray, float, FloatArray, FloatArray]:
+    """Window, density scale (one-sided: the band holds neither DC nor Nyquist), band bins, whitening."""
+    window = signal.get_window("hann", n)
+    f = fft.rfftfreq(n, 1.0 / rate_hz)
+    band = np.flatnonzero((f >= NOISE_BAND[0] * rate_hz) & (f <= NOISE_BAND[1] * rate_hz))
+    return window, 2.0 / (rate_hz * float(window @ window)), band, (2 * np.sin(np.pi * f[band] / rate_hz)) ** 2
 
 
 def noise_floor(periodograms: list[FloatArray] | FloatArray, rate_hz: float) -> float:
@@ -174,22 +184,26 @@ class BandPassIntegrator:
         Also produce the yaw acceleration ``s H · wz`` [rad/s²].
     """
 
+    #: Outputs, in the order of the filter bank's rows: (name, input row 0 = ay / 1 = wz, power of s).
+    OUTPUTS: ClassVar[tuple[tuple[str, int, int], ...]] = (
+        ("y", 0, -2), ("dy", 0, -1), ("ddy", 0, 0), ("psi", 1, -1), ("dpsi", 1, 0), ("ddpsi", 1, 1))
+
     def __init__(self, rate_hz: float, band_hz: tuple[float, float], derivative: bool) -> None:
         lo, hi = band_hz
         hi = min(hi, 0.45 * rate_hz)
-        self._pos = _SosFilter(band_pass_integrator_sos(rate_hz, lo, hi, -2))
-        self._vel = _SosFilter(band_pass_integrator_sos(rate_hz, lo, hi, -1))
-        self._acc = _SosFilter(band_pass_integrator_sos(rate_hz, lo, hi, 0))
-        self._ang = _SosFilter(band_pass_integrator_sos(rate_hz, lo, hi, -1))
-        self._rate = _SosFilter(band_pass_integrator_sos(rate_hz, lo, hi, 0))
-        self._yacc = _SosFilter(band_pass_integrator_sos(rate_hz, lo, hi, 1)) if derivative else None
+        outputs = self.OUTPUTS if derivative else self.OUTPUTS[:-1]
+        self.names = tuple(name for name, _, _ in outputs)
+        # All five or six filters of the body in one compiled call per block.
+        self._bank = SosBank([band_pass_integrator_sos(rate_hz, lo, hi, power) for _, _, power in outputs],
+                             [row for _, row, _ in outputs])
+
+    def filter_rows(self, ay: FloatArray, wz: FloatArray) -> FloatArray:
+        """The outputs of :meth:`__call__` as rows (n_outputs, n), in the order of :attr:`names`."""
+        return self._bank(np.vstack([ay, wz]))
 
     def __call__(self, ay: FloatArray, wz: FloatArray) -> dict[str, FloatArray]:
         """Band-passed ``y, y', y'', ψ, ψ'`` (and ``ψ''``) [m, m/s, m/s², rad, rad/s, rad/s²]."""
-        out = {"y": self._pos(ay), "dy": self._vel(ay), "ddy": self._acc(ay), "psi": self._ang(wz), "dpsi": self._rate(wz)}
-        if self._yacc is not None:
-            out["ddpsi"] = self._yacc(wz)
-        return out
+        return dict(zip(self.names, self.filter_rows(ay, wz), strict=True))
 
 
 # --------------------------------------------------------------------------- filter design
@@ -392,23 +406,32 @@ class GainSchedule:
         return discrete_steady_state(self.model, q, self.r, rate_hz)[0]
 
 
-def _inputs(signals: dict[str, FloatArray]) -> FloatArray:
-    """``w = [u; z]`` per sample from the band-passed signals (bogie inputs, wheelset measurements)."""
-    return np.column_stack([signals["b1.y"], signals["b1.dy"], signals["b1.psi"], signals["b1.dpsi"],
-                            signals["w1.y"], signals["w1.dy"], signals["w1.psi"], signals["w1.dpsi"],
-                            signals["w1.ddy"], signals["w1.ddpsi"]])
+#: Columns of ``w = [u; z]``: bogie inputs, then wheelset measurements.
+INPUT_SIGNALS: tuple[str, ...] = ("b1.y", "b1.dy", "b1.psi", "b1.dpsi", "w1.y", "w1.dy", "w1.psi", "w1.dpsi", "w1.ddy", "w1.ddpsi")
 
 
 def _chain(w_int: BandPassIntegrator, b_int: BandPassIntegrator, filt: DiscreteFilter, x0: FloatArray,
            w_prev: FloatArray, channels) -> tuple[FloatArray, dict[str, FloatArray]]:
     """Band-pass integration of the four channels, then the filter (the whole linear chain)."""
-    ws = w_int(np.asarray(channels["w1.ay"], np.float64), np.asarray(channels["w1.wz"], np.float64))
-    bg = b_int(np.asarray(channels["b1.ay"], np.float64), np.asarray(channels["b1.wz"], np.float64))
-    signals = {f"w1.{k}": val for k, val in ws.items()} | {f"b1.{k}": val for k, val in bg.items()}
-    return run_filter(filt, _inputs(signals), x0, w_prev), signals
+    w_rows = w_int.filter_rows(channels["w1.ay"], channels["w1.wz"])
+    b_rows = b_int.filter_rows(channels["b1.ay"], channels["b1.wz"])
+    signals = {f"w1.{k}": row for k, row in zip(w_int.names, w_rows, strict=True)}
+    signals |= {f"b1.{k}": row for k, row in zip(b_int.names, b_rows, strict=True)}
+    w = np.empty((w_rows.shape[1], len(INPUT_SIGNALS)))
+    for j, name in enumerate(INPUT_SIGNALS):
+        w[:, j] = signals[name]
+    return _recursion(filt.phi, filt.g0, filt.g1, w, x0, w_prev), signals
 
 
 # --------------------------------------------------------------------------- the estimator
+#: Per-process caches shared by all instances with the same design inputs (they only grow by one
+#: entry per vehicle class and speed step): gain schedules, discretised filters per
+#: (rate, speed), noise gains per (rate, speed).
+_SCHEDULES: dict[tuple, GainSchedule] = {}
+_DESIGNS: dict[tuple, dict[tuple[float, float], DiscreteFilter]] = {}
+_NOISE_GAINS: dict[tuple, dict[tuple[float, float], dict[str, tuple[float, float]]]] = {}
+
+
 class ModelBasedEstimator:
     """Kalman–Bucy creep-moment estimator of the leading wheelset (seed paper 000, §2).
 
@@ -496,12 +519,17 @@ class ModelBasedEstimator:
         self.min_excitation = NORMALISERS[self.normaliser][1] if min_excitation is None else float(min_excitation)
         self.noise = noise if noise is not None else NoiseModel()
         self.model = leading_wheelset_model(vehicle, friction)
-        self.schedule = GainSchedule(self.model, self.noise, np.array(self.SPEED_GRID), gain)
+        # Designs depend only on these, so every instance (every vehicle of the class) shares them:
+        # a Riccati solution per grid speed, a discretisation per speed step, the noise gains.
+        design_key = (repr(vehicle), friction, repr(self.noise), gain, tuple(self.SPEED_GRID))
+        if design_key not in _SCHEDULES:
+            _SCHEDULES[design_key] = GainSchedule(self.model, self.noise, np.array(self.SPEED_GRID), gain)
+        self.schedule = _SCHEDULES[design_key]
         self._num = MovingMeanSquare(self.window_s)
         self._den = MovingMeanSquare(self.window_s)
         self._hf: dict[str, deque[FloatArray]] = {c: deque(maxlen=self.window_s) for c in CHANNELS}
-        self._designs: dict[tuple[float, float], DiscreteFilter] = {}
-        self._gains_cache: dict[tuple[float, float], dict[str, tuple[float, float]]] = {}
+        self._designs = _DESIGNS.setdefault(design_key, {})
+        self._gains_cache = _NOISE_GAINS.setdefault((*design_key, tuple(band_hz), self.quantity, self.normaliser), {})
         self._speeds: list[float] = []
         self._curve: list[bool] = []
         self._kappa: list[float] = []
@@ -603,7 +631,7 @@ class ModelBasedEstimator:
             self._noise_gain = {}
         x, signals = _chain(self._w_int, self._b_int, self._filter, self._x, self._w_prev, block.channels)
         self._x = x[-1].copy()
-        self._w_prev = _inputs(signals)[-1].copy()
+        self._w_prev = np.array([signals[name][-1] for name in INPUT_SIGNALS])
         return x, signals
 
     def _pair(self, x: FloatArray, signals: dict[str, FloatArray]) -> tuple[FloatArray, FloatArray]:

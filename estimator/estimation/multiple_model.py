@@ -361,6 +361,10 @@ def tempered_probabilities(quad: FloatArray, n_samples: int, logdet_sum: FloatAr
     return w / w.sum()
 
 
+#: Filter banks per (vehicle, hypotheses), then per (speed step, rate, σ_y, σ_v): per process.
+_BANKS: dict[tuple, dict[tuple[float, float, float, float], FilterBank]] = {}
+
+
 class MultipleModelEstimator:
     """Bank of steady-state Kalman filters over lateral creep-coefficient hypotheses (module notes).
 
@@ -394,7 +398,9 @@ class MultipleModelEstimator:
         self.table = table
         self.slope_factors = np.asarray(slope_factors, dtype=np.float64)
         self.observer = WheelsetObserver(vehicle, grade)
-        self._banks: dict[tuple[float, float], FilterBank] = {}
+        # Banks depend only on the vehicle, the hypotheses and the noise (in the key of each bank):
+        # shared by every instance of the class, so a new vehicle does not solve them again.
+        self._banks = _BANKS.setdefault((repr(vehicle), tuple(self.slope_factors.tolist())), {})
         self._x = np.zeros((self.slope_factors.size, N_STATES))
         self._sums: deque[tuple[FloatArray, int, FloatArray, float, float, float, float]] = deque(maxlen=WINDOW_S)
         self._warm = 0
@@ -413,11 +419,11 @@ class MultipleModelEstimator:
 
     def bank(self, speed_mps: float, rate_hz: float) -> FilterBank:
         """The cached filter bank for a speed (rounded to :data:`SPEED_STEP_MPS`) and rate."""
-        key = (round(speed_mps / SPEED_STEP_MPS) * SPEED_STEP_MPS, float(rate_hz))
+        pos_noise, vel_noise = self.observer.kinematic_noise()
+        sigma_y, sigma_v = max(pos_noise, 1e-6), max(vel_noise, 1e-5)
+        key = (round(speed_mps / SPEED_STEP_MPS) * SPEED_STEP_MPS, float(rate_hz), sigma_y, sigma_v)
         if key not in self._banks:
-            pos_noise, vel_noise = self.observer.kinematic_noise()
-            self._banks[key] = build_bank(self.vehicle, key[0], rate_hz, self.slope_factors,
-                                          sigma_y=max(pos_noise, 1e-6), sigma_v=max(vel_noise, 1e-5))
+            self._banks[key] = build_bank(self.vehicle, key[0], rate_hz, self.slope_factors, sigma_y=sigma_y, sigma_v=sigma_v)
         return self._banks[key]
 
     def push(self, block: SampleBlock) -> list[Indication]:

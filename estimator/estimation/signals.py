@@ -2,7 +2,8 @@
 
 Everything here streams: an estimator is fed one second of samples at a time and must give the
 same result as if it had filtered the whole run at once, so every filter keeps its state between
-blocks (``scipy.signal.sosfilt`` with ``zi``) and the delay line keeps just enough history.
+blocks (a cascade of biquads with carried state, :class:`SosBank`) and the delay line keeps just
+enough history.
 
 Why the yaw *angle* is band-passed and not integrated plainly
 -------------------------------------------------------------
@@ -47,6 +48,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 import numpy.typing as npt
 from scipy import signal
@@ -99,22 +101,89 @@ def bandpass_sos(rate_hz: float, low_hz: float, high_hz: float, order: int = 2) 
     return np.asarray(signal.butter(order, [low_hz, high_hz], "bandpass", fs=rate_hz, output="sos"), dtype=np.float64)
 
 
+@numba.njit(cache=False, fastmath=False)
+def _sos_bank_kernel(sos, inputs, source, zi, out):  # pragma: no cover - compiled
+    """Run filter ``f`` (sections ``sos[f]``) over ``inputs[source[f]]`` into ``out[f]``; ``zi`` updated.
+
+    The same transposed direct form II, in the same order of operations, as
+    ``scipy.signal.sosfilt`` (so the outputs are bit-identical, tested).
+    """
+    n_filters, n_sections = sos.shape[0], sos.shape[1]
+    n = inputs.shape[1]
+    for f in range(n_filters):
+        c = source[f]
+        for s in range(n_sections):
+            b0, b1, b2 = sos[f, s, 0], sos[f, s, 1], sos[f, s, 2]
+            a1, a2 = sos[f, s, 4], sos[f, s, 5]
+            z0, z1 = zi[f, s, 0], zi[f, s, 1]
+            for k in range(n):
+                x = inputs[c, k] if s == 0 else out[f, k]
+                y = b0 * x + z0
+                z0 = b1 * x - a1 * y + z1
+                z1 = b2 * x - a2 * y
+                out[f, k] = y
+            zi[f, s, 0], zi[f, s, 1] = z0, z1
+
+
+class SosBank:
+    """Several streaming SOS filters (same number of sections), each on one of a block's input rows.
+
+    One compiled call filters a whole frame: ``scipy.signal.sosfilt``'s argument checking costs
+    more than filtering 200 samples, and the estimators call a dozen filters per frame. Each
+    filter starts in the steady state for its input's first sample (``sosfilt_zi · x[0]``), as
+    :class:`StreamingFilter` does.
+
+    Parameters
+    ----------
+    sos : sequence of ndarray (n_sections, 6)
+        The filters (``a0 = 1``, as ``scipy.signal`` designs them).
+    source : sequence of int
+        Input row each filter reads, same length as ``sos``.
+    """
+
+    def __init__(self, sos, source) -> None:  # type: ignore[no-untyped-def]
+        self.sos = np.ascontiguousarray(np.stack([np.asarray(s, dtype=np.float64) for s in sos]))
+        if not np.all(self.sos[:, :, 3] == 1.0):
+            raise ValueError("every section needs a0 = 1")
+        self.source = np.asarray(source, dtype=np.int64)
+        if self.source.shape != (self.sos.shape[0],):
+            raise ValueError("one input row per filter")
+        self._zi_unit = np.stack([signal.sosfilt_zi(s) for s in self.sos])  # (n_filters, n_sections, 2)
+        self._zi: FloatArray | None = None
+
+    def reset(self) -> None:
+        self._zi = None
+
+    def __call__(self, inputs: FloatArray) -> FloatArray:
+        """Filter the next block: ``inputs`` (n_rows, n) float64 → outputs (n_filters, n)."""
+        data = inputs if inputs.dtype == np.float64 and inputs.flags.c_contiguous else np.ascontiguousarray(inputs, dtype=np.float64)
+        if self.source.size and self.source.max() >= data.shape[0]:
+            raise ValueError(f"expected at least {self.source.max() + 1} input rows, got {data.shape[0]}")
+        out = np.empty((self.sos.shape[0], data.shape[1]))
+        if data.shape[1] == 0:
+            return out
+        if self._zi is None:
+            self._zi = self._zi_unit * data[self.source, 0][:, None, None]
+        _sos_bank_kernel(self.sos, data, self.source, self._zi, out)
+        return out
+
+
 class StreamingFilter:
-    """An ``sosfilt`` that keeps its state between blocks, for one or several channels.
+    """An SOS filter that keeps its state between blocks, for one or several channels.
 
     On the first block the state is the steady state for that block's first sample
     (``sosfilt_zi · x[0]``): a filter with zero DC gain then starts with zero output and no
-    switch-on transient from a gyro's bias.
+    switch-on transient from a gyro's bias. Same output as ``scipy.signal.sosfilt`` with ``zi``
+    carried (tested), through :class:`SosBank`'s compiled loop.
     """
 
     def __init__(self, sos: FloatArray, n_channels: int = 1) -> None:
         self.sos = np.asarray(sos, dtype=np.float64)
         self.n_channels = n_channels
-        self._zi_unit = signal.sosfilt_zi(self.sos)  # (n_sections, 2)
-        self._zi: FloatArray | None = None
+        self._bank = SosBank([self.sos] * n_channels, range(n_channels))
 
     def reset(self) -> None:
-        self._zi = None
+        self._bank.reset()
 
     def __call__(self, x: npt.ArrayLike) -> FloatArray:
         """Filter the next block, ``x`` of shape (n,) or (n_channels, n)."""
@@ -125,9 +194,7 @@ class StreamingFilter:
             raise ValueError(f"expected {self.n_channels} channels, got {data2.shape[0]}")
         if data2.shape[1] == 0:
             return data.copy()
-        if self._zi is None:
-            self._zi = self._zi_unit[:, None, :] * data2[:, 0][None, :, None]
-        y, self._zi = signal.sosfilt(self.sos, data2, axis=-1, zi=self._zi)
+        y = self._bank(data2)
         return y[0] if one else y
 
 

@@ -40,7 +40,8 @@ class MovingMeanSquare:
 
     @property
     def rms(self) -> float:
-        return math.sqrt(self.value) if math.isfinite(self.value) else math.nan
+        value = self.value  # one pass over the window, not two
+        return math.sqrt(value) if math.isfinite(value) else math.nan
 
     def reset(self) -> None:
         self._sums.clear()

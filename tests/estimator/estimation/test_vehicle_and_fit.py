@@ -138,9 +138,9 @@ def test_fit_pools_levels_the_statistic_cannot_tell_apart() -> None:
 
 
 def test_conditional_residuals_say_where_an_estimator_is_good() -> None:
-    # Statistic exact at μ 0.4, scattered by ±50 % at the two low levels.
+    # Statistic exact at μ 0.4 (and at 0.56, so 0.4 is not the table's end), ±50 % at the two low levels.
     rng = np.random.default_rng(8)
-    samples = [Sample(0.4 * 10, 40.0, 0.4) for _ in range(40)]
+    samples = [Sample(mu * 10, 40.0, mu) for mu in (0.4, 0.56) for _ in range(40)]
     samples += [Sample(mu * 10 * float(np.exp(rng.normal(0, 0.5))), 40.0, mu) for mu in (0.04, 0.07) for _ in range(40)]
     calibration, _ = fit_estimator(samples)
     assert calibration is not None
@@ -149,6 +149,19 @@ def test_conditional_residuals_say_where_an_estimator_is_good() -> None:
     assert sigma_high < 0.1 < 0.3 < sigma_low
     again = CalibrationSet.from_json(CalibrationSet("mbv1", {"x": calibration}).to_json()).estimators["x"]
     assert again.correction(0.07) == pytest.approx(calibration.correction(0.07))
+
+
+def test_an_end_band_is_no_more_certain_than_the_estimator() -> None:
+    # Exact at the top level: lookups clamp there, so its in-sample spread says nothing.
+    rng = np.random.default_rng(9)
+    samples = [Sample(0.56 * 10, 40.0, 0.56) for _ in range(40)]
+    samples += [Sample(mu * 10 * float(np.exp(rng.normal(0, 0.5))), 40.0, mu) for mu in (0.04, 0.07, 0.15) for _ in range(40)]
+    calibration, _ = fit_estimator(samples)
+    assert calibration is not None
+    _, sigma_top = calibration.correction(0.56)
+    _, sigma_bottom = calibration.correction(0.04)
+    assert sigma_top == pytest.approx(calibration.sigma_ln) and sigma_top > 0.1
+    assert sigma_bottom >= calibration.sigma_ln
 
 
 @pytest.mark.parametrize("frame_s", [0.5, 2.0])

@@ -1,0 +1,196 @@
+"""The estimators' fast paths give the results of the straightforward implementation.
+
+The live ingest runs every estimator on every vehicle's frame, so the hot parts are compiled or
+shared: the band-pass filters run as one numba cascade of biquads per frame
+(:class:`~estimator.estimation.signals.SosBank`) instead of ``scipy.signal.sosfilt`` per channel,
+the model-based noise monitor computes its one-segment periodogram directly instead of through
+``scipy.signal.welch``, and gain schedules, discretised filters, noise gains and the multiple-model
+filter banks are designed once per process and shared by every vehicle of a class.
+
+Reference, kept here: ``scipy.signal.sosfilt`` per filter with its state carried, ``welch`` as
+the estimator first used it, and empty design caches for every instance. Both runs feed the same
+simulated runs of both vehicle classes (with a speed profile, a gap and a slow block, so filters
+restart and designs change) to every production estimator, and every indication must agree.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from estimator.estimation import model_based, multiple_model, signals
+from estimator.estimation.base import Indication, SampleBlock
+from estimator.estimation.baseline import BaselineEstimator
+from estimator.estimation.calibration import CalibrationTable
+from estimator.estimation.direct import BogieYawEstimator
+from estimator.estimation.lateral_force import LateralForceEstimator
+from estimator.estimation.model_based import NOISE_BAND, ModelBasedEstimator, ModelBasedForceEstimator
+from estimator.estimation.multiple_model import MultipleModelEstimator
+from estimator.estimation.signals import SosBank, StreamingFilter, bandpass_integrator_sos, bandpass_sos
+from estimator.estimation.yaw_correlation import WheelsetYawCorrelationEstimator
+from estimator.simulation.blocks import simulate_blocks
+from estimator.simulation.run import RunSpec
+from estimator.vehicles import VEHICLE_CLASSES
+
+RTOL = 1e-9
+#: Every estimator the service fuses (backend/pipeline/estimators.py), the baseline and the force variant.
+ESTIMATORS = {
+    "model": (ModelBasedEstimator, {}),
+    "model_force": (ModelBasedForceEstimator, {}),
+    "direct": (BogieYawEstimator, {}),
+    "mm": (MultipleModelEstimator, {}),
+    "lateral_force": (LateralForceEstimator, {}),
+    "yaw_correlation": (WheelsetYawCorrelationEstimator, {"variant": "bogie"}),
+    "baseline": (BaselineEstimator, {}),
+}
+
+
+class ReferenceSosBank:
+    """What :class:`SosBank` replaces: one ``scipy.signal.sosfilt`` call per filter, state carried."""
+
+    def __init__(self, sos, source) -> None:  # type: ignore[no-untyped-def]
+        self.sos = [np.asarray(s, dtype=np.float64) for s in sos]
+        self.source = list(source)
+        self._zi: list[np.ndarray] | None = None
+
+    def reset(self) -> None:
+        self._zi = None
+
+    def __call__(self, inputs: np.ndarray) -> np.ndarray:
+        x = np.asarray(inputs, dtype=np.float64)
+        if x.shape[1] == 0:
+            return np.empty((len(self.sos), 0))
+        if self._zi is None:
+            self._zi = [signal.sosfilt_zi(s) * x[c, 0] for s, c in zip(self.sos, self.source, strict=True)]
+        out = []
+        for i, (s, c) in enumerate(zip(self.sos, self.source, strict=True)):
+            y, self._zi[i] = signal.sosfilt(s, x[c], zi=self._zi[i])
+            out.append(y)
+        return np.array(out)
+
+
+def reference_band_periodogram(x: np.ndarray, rate_hz: float) -> np.ndarray:
+    """The noise monitor's periodogram through ``scipy.signal.welch`` (its first implementation)."""
+    x = np.asarray(x, np.float64)
+    f, p = signal.welch(np.diff(x), fs=rate_hz, nperseg=x.size - 1, detrend="constant")
+    band = (f >= NOISE_BAND[0] * rate_hz) & (f <= NOISE_BAND[1] * rate_hz)
+    return p[band] / (2 * np.sin(np.pi * f[band] / rate_hz)) ** 2 * rate_hz / 2
+
+
+def _recorded_run(vehicle_class: str, seed: int) -> list[SampleBlock]:
+    """A simulated 36 s run (MEMS sensors, 14 channels), with speeds varied, a gap and a slow block."""
+    _, blocks = simulate_blocks(RunSpec(vehicle_class, 36 * 45.0, speed_kmh=162.0, mu_default=0.12,
+                                        irregularity="high", sensor_grade="mems", seed=seed))
+    out = []
+    for k, block in enumerate(blocks):
+        if k == 20:
+            continue  # a gap: every estimator restarts
+        speed = 10.0 if k == 27 else block.speed_mps * (1.0 + 0.2 * math.sin(k / 4.0))  # 10 m/s: below most minimum speeds
+        out.append(dataclasses.replace(block, speed_mps=speed))
+    return out
+
+
+@pytest.fixture(scope="module")
+def runs() -> dict[str, list[SampleBlock]]:
+    return {"mbv1": _recorded_run("mbv1", 11), "mk3-bt10": _recorded_run("mk3-bt10", 12)}
+
+
+def _table(statistics: list[float]) -> CalibrationTable | None:
+    """A table spanning the middle of the statistics seen, so that lookups, quality and extrapolation all run."""
+    finite = [s for s in statistics if math.isfinite(s) and s > 0]
+    if len(finite) < 2:
+        return None
+    lo, hi = np.quantile(finite, [0.25, 0.75])
+    if not hi > lo:
+        hi = lo * 1.5
+    return CalibrationTable(np.array([15.0, 70.0]), np.array([0.05, 0.4]), np.array([[lo, hi], [lo * 1.1, hi * 1.1]]))
+
+
+def _run_all(blocks: list[SampleBlock], vehicle_class: str, tables: dict[str, CalibrationTable | None]) -> dict[str, list[Indication]]:
+    vehicle = VEHICLE_CLASSES[vehicle_class]
+    out = {}
+    for name, (cls, options) in ESTIMATORS.items():
+        estimator = cls(vehicle, tables.get(name), **options)
+        out[name] = [i for block in blocks for i in estimator.push(block)]
+    return out
+
+
+def _reference(monkeypatch: pytest.MonkeyPatch, blocks: list[SampleBlock], vehicle_class: str,
+               tables: dict[str, CalibrationTable | None]) -> dict[str, list[Indication]]:
+    with monkeypatch.context() as patch:
+        patch.setattr(signals, "SosBank", ReferenceSosBank)  # StreamingFilter builds its bank from here
+        patch.setattr(model_based, "SosBank", ReferenceSosBank)
+        patch.setattr(model_based, "band_periodogram", reference_band_periodogram)
+        patch.setattr(model_based, "_band_pass_integrator_sos", model_based._band_pass_integrator_sos.__wrapped__)
+        for module, cache in ((model_based, "_SCHEDULES"), (model_based, "_DESIGNS"), (model_based, "_NOISE_GAINS"),
+                              (model_based, "_NOISE_FLOOR_BIAS"), (multiple_model, "_BANKS")):
+            patch.setattr(module, cache, {})  # nothing shared: every instance designs its own
+        return _run_all(blocks, vehicle_class, tables)
+
+
+def _same(a: float, b: float) -> bool:
+    return (math.isnan(a) and math.isnan(b)) or math.isclose(a, b, rel_tol=RTOL, abs_tol=0.0)
+
+
+def _assert_same(fast: list[Indication], reference: list[Indication], label: str) -> None:
+    assert len(fast) == len(reference), label
+    for k, (f, r) in enumerate(zip(fast, reference, strict=True)):
+        assert f.reason == r.reason, f"{label} #{k}: reason {f.reason} != {r.reason}"
+        for field in ("time_s", "statistic", "mu", "quality", "speed_mps"):
+            assert _same(getattr(f, field), getattr(r, field)), f"{label} #{k}: {field} {getattr(f, field)} != {getattr(r, field)}"
+
+
+@pytest.mark.parametrize("vehicle_class", ["mbv1", "mk3-bt10"])
+def test_every_estimator_matches_the_reference_implementation(vehicle_class: str, runs, monkeypatch: pytest.MonkeyPatch) -> None:
+    blocks = runs[vehicle_class]
+    uncalibrated = _reference(monkeypatch, blocks, vehicle_class, {})
+    tables = {name: _table([i.statistic for i in indications]) for name, indications in uncalibrated.items()}
+    reference = _reference(monkeypatch, blocks, vehicle_class, tables)
+    first = _run_all(blocks, vehicle_class, tables)
+    second = _run_all(blocks, vehicle_class, tables)  # a second vehicle of the class: every design cached
+    for name in ESTIMATORS:
+        values = [i for i in reference[name] if not i.abstained]
+        assert values or name == "baseline", f"{name}: no value on the run, nothing compared"
+        _assert_same(first[name], reference[name], f"{vehicle_class} {name}")
+        _assert_same(second[name], reference[name], f"{vehicle_class} {name} (shared designs)")
+
+
+@pytest.mark.parametrize("channels", [1, 3])
+def test_streaming_filter_is_bit_identical_to_sosfilt(channels: int) -> None:
+    rng = np.random.default_rng(5)
+    for sos in (bandpass_sos(200.0, 1.0, 20.0), bandpass_integrator_sos(200.0, 0.2, 20.0)):
+        fast = StreamingFilter(sos, channels)
+        zi = None
+        for n in (200, 1, 0, 150, 200):
+            x = rng.normal(size=(channels, n)) + 0.5  # a bias: the steady-state start matters
+            y = fast(x[0] if channels == 1 else x)
+            if n == 0:
+                assert y.size == 0
+                continue
+            if zi is None:
+                zi = signal.sosfilt_zi(sos)[:, None, :] * x[:, 0][None, :, None]
+            expected, zi = signal.sosfilt(sos, x, axis=-1, zi=zi)
+            np.testing.assert_array_equal(y, expected[0] if channels == 1 else expected)
+
+
+def test_sos_bank_checks_its_inputs() -> None:
+    sos = bandpass_sos(200.0, 1.0, 20.0)
+    with pytest.raises(ValueError, match="one input row per filter"):
+        SosBank([sos, sos], [0])
+    with pytest.raises(ValueError, match="input rows"):
+        SosBank([sos, sos], [0, 2])(np.zeros((2, 10)))
+    bad = sos.copy()
+    bad[0, 3] = 2.0
+    with pytest.raises(ValueError, match="a0 = 1"):
+        SosBank([bad], [0])
+
+
+@pytest.mark.parametrize("n", [200, 201, 57])
+def test_band_periodogram_matches_welch(n: int) -> None:
+    rng = np.random.default_rng(n)
+    x = np.cumsum(rng.normal(size=n)) + rng.normal(size=n)
+    np.testing.assert_allclose(model_based.band_periodogram(x, 200.0), reference_band_periodogram(x, 200.0), rtol=RTOL, atol=0)
