@@ -39,7 +39,7 @@ def read_manifest(path: str | Path) -> Manifest:
         raise ManifestError(f"{path}: no such manifest")
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError):
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError):  # RecursionError: nested too deeply
         raise ManifestError(f"{path}: not a JSON manifest") from None
     if not isinstance(data, dict):
         raise ManifestError(f"{path}: a manifest is an object with vehicle_class and runs")

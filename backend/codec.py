@@ -20,7 +20,9 @@ reviewed):
 - Unknown top-level keys are ignored (forward compatibility); they are not part
   of the decoded frame and therefore not part of :func:`frame_digest`.
 - A map with a repeated key is ``undecodable``: two parsers could disagree on
-  which copy wins, which would defeat the duplicate/conflict ledger.
+  which copy wins, which would defeat the duplicate/conflict ledger. So is a map
+  with a non-``str`` key, at any depth (``b"seq"`` beside ``"seq"`` is the same
+  key to a parser that reads both as bytes; found by tests/fuzz).
 - Channel names must be one of the 7 bodies × 4 quantities of the spec; any
   other name is ``bad_channels`` (the end-B mapping is only defined for those).
 - ``boot_id`` and ``track.line_id`` must be 1 … 128 printable characters
@@ -608,9 +610,15 @@ def _type_name(value: Any) -> str:
 
 
 def _unique_map(pairs: list[tuple[Any, Any]]) -> dict[Any, Any]:
-    """object_pairs_hook: refuse repeated keys instead of silently keeping the last."""
+    """object_pairs_hook: refuse repeated keys instead of silently keeping the last.
+
+    Also refuses ``bin`` keys, which ``strict_map_key`` lets through: ``b"seq"`` beside
+    ``"seq"`` is a repeated key to a parser that reads both as bytes.
+    """
     result: dict[Any, Any] = {}
     for k, v in pairs:
+        if not isinstance(k, str):
+            raise ValueError(f"map key {_show(k)} is a MessagePack {_type_name(k)}, not a str")
         if k in result:
             raise ValueError(f"repeated map key {_show(k)}")
         result[k] = v

@@ -64,7 +64,9 @@ def create_app(settings: Settings, *, bind_host: str | None = None) -> FastAPI:
     @app.exception_handler(RequestValidationError)
     async def _bad_parameters(_request: Request, exc: RequestValidationError) -> JSONResponse:
         errors = [
-            {"loc": list(err.get("loc", ())), "msg": str(err.get("msg", "invalid"))} for err in exc.errors()
+            # loc, msg and type: the HTTPValidationError items the OpenAPI schema documents for every 422
+            {"loc": list(err.get("loc", ())), "msg": str(err.get("msg", "invalid")), "type": str(err.get("type", "value_error"))}
+            for err in exc.errors()
         ]
         return JSONResponse({"error": "invalid request", "detail": errors}, status_code=422)
 

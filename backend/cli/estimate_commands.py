@@ -80,6 +80,8 @@ def run_replay(args: argparse.Namespace, settings: Settings) -> int:
     out = Path(args.out)
     if not out.parent.is_dir():
         raise CliError(f"--out: no such folder {out.parent}")
+    if out.is_dir():
+        raise CliError(f"--out: {out} is a folder")
     calibrations = _calibrations(settings, args.calibration)
     matcher = _matcher(settings, args.network)
     partial = out.with_name(out.name + ".partial")
@@ -103,6 +105,9 @@ def run_replay(args: argparse.Namespace, settings: Settings) -> int:
     finally:
         if engine is not None:
             engine.dispose()
+    if summary.frames == 0 and not summary.duplicates:
+        partial.unlink(missing_ok=True)  # nothing was estimated: no empty CSV under the real name either
+        raise CliError(f"no valid frame in the recordings{_rejected_note(summary.rejected)}")
     partial.replace(out)  # a failed replay never leaves a half-written CSV under the real name
     if sys.stderr.isatty():
         sys.stderr.write("\n")
@@ -113,11 +118,14 @@ def run_replay(args: argparse.Namespace, settings: Settings) -> int:
         f"missing frames: {summary.missing}; window restarts: {summary.restarts}"
         + (f"; stored: {summary.stored_passes} passes, {summary.duplicates} frames already stored" if args.store else "")
     )
-    if summary.frames == 0 and not summary.duplicates:
-        raise CliError("no valid frame in the recordings")
     if matcher is None:
         print("adhesion: warning: no network (give --network or import one): estimates are not placed", file=sys.stderr)
     return 0
+
+
+def _rejected_note(rejected: dict[str, int]) -> str:
+    """`` (rejected: undecodable 3, …)``, or nothing."""
+    return f" (rejected: {', '.join(f'{r} {n}' for r, n in sorted(rejected.items()))})" if rejected else ""
 
 
 def run_calibrate(args: argparse.Namespace, settings: Settings) -> int:

@@ -4,12 +4,16 @@ from __future__ import annotations
 
 import argparse
 from importlib import resources
+from pathlib import Path
 
 from backend.cli.errors import CliError
 from backend.core.config import Settings
-from backend.fleet.publisher import FleetPublisher, make_fleet
+from backend.fleet.backfill.command import check_backfill_args, run_backfill
+from backend.fleet.prerecorded import prerecord, replay_fleet
+from backend.fleet.publisher import FleetPublisher, PublishLog, make_fleet
 from backend.network.files import read_network_file
-from backend.transport.zenoh_transport import TransportError, ZenohTransport
+from backend.transport.zenoh_config import ZenohConfigError, open_fleet_transport
+from backend.transport.zenoh_transport import TransportError
 
 
 def register(commands: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -20,6 +24,15 @@ def register(commands: argparse._SubParsersAction) -> None:  # type: ignore[type
     fleet.add_argument("--network", default=None, metavar="FILE", help="lines to run on (default: the shipped demo network)")
     fleet.add_argument("--fleet", default="demo", help="fleet code in the key expressions")
     fleet.add_argument("--seed", type=int, default=1)
+    fleet.add_argument("--prerecorded", action="store_true",
+                       help="replay a few runs simulated once (cached) instead of simulating every vehicle live (load tests)")
+    fleet.add_argument("--publish-log", default=None, metavar="FILE", help="write when each frame was put (.npz, load tests)")
+    fleet.add_argument("--config", default=None, metavar="FILE_OR_DIR",
+                       help="Zenoh client config, or the clients/ directory of 'adhesion zenoh-config' (one session per vehicle)")
+    fleet.add_argument("--backfill", type=int, default=None, metavar="DAYS",
+                       help="instead of publishing, write DAYS of history ending yesterday into the database (docs/backfill.md)")
+    fleet.add_argument("--library-dir", default=None, metavar="DIR", help="--backfill: where the template library is cached (default ~/.cache/adhesion/backfill)")
+    fleet.add_argument("--workers", type=int, default=None, metavar="N", help="--backfill: processes that generate days (default: one per core)")
     fleet.set_defaults(handler=run_fleet)
 
 
@@ -28,18 +41,29 @@ def run_fleet(args: argparse.Namespace, settings: Settings) -> int:
         raise CliError("--vehicles must be between 1 and 5000")
     if args.duration is not None and args.duration <= 0:
         raise CliError("--duration must be positive")
+    if args.backfill is not None:
+        check_backfill_args(args)  # before reading the network: bad input fails at once
     network = args.network or str(resources.files("backend.data").joinpath("demo_network.geojson"))
     lines = read_network_file(network).lines
     try:
-        vehicles = make_fleet(lines, args.vehicles, settings.zone, fleet=args.fleet, seed=args.seed)
+        if args.prerecorded:
+            vehicles = replay_fleet(prerecord(lines, settings.zone), args.vehicles, fleet=args.fleet, seed=args.seed)
+        else:
+            vehicles = make_fleet(lines, args.vehicles, settings.zone, fleet=args.fleet, seed=args.seed)
     except ValueError as exc:
         raise CliError(str(exc)) from None
-    endpoints = [args.connect] if args.connect else (settings.zenoh_connect_endpoints or ["tcp/127.0.0.1:7447"])
+    if args.backfill is not None:
+        return run_backfill(args, settings, vehicles)
+    explicit = [args.connect] if args.connect else (settings.zenoh_connect_endpoints if "zenoh_connect" in settings.model_fields_set else [])
     try:
-        transport = ZenohTransport("client", connect=endpoints)
-    except TransportError as exc:
+        transport, endpoints = open_fleet_transport(
+            args.config or settings.zenoh_config or None, [(v.fleet, v.vehicle_id) for v in vehicles],
+            connect=explicit, default_connect=settings.zenoh_connect_endpoints or ["tcp/127.0.0.1:7447"],
+        )
+    except (TransportError, ZenohConfigError) as exc:
         raise CliError(str(exc)) from None
-    publisher = FleetPublisher(transport, vehicles)
+    log = PublishLog() if args.publish_log else None
+    publisher = FleetPublisher(transport, vehicles, log=log)
     print(f"fleet {args.fleet}: {len(vehicles)} vehicles publishing to {', '.join(endpoints)}", flush=True)
     try:
         published = publisher.run(args.duration)
@@ -47,5 +71,7 @@ def run_fleet(args: argparse.Namespace, settings: Settings) -> int:
         published = publisher.published
     finally:
         transport.close()
+        if log is not None:
+            log.save(Path(args.publish_log), vehicles)
     print(f"published {published} frames", flush=True)
     return 0

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import logging
 import os
 import sys
 from collections.abc import Sequence
@@ -12,12 +11,17 @@ from pydantic import ValidationError
 from sqlalchemy.exc import SQLAlchemyError
 
 from backend.cli import db_commands, estimate_commands, fleet_commands, network_commands, serve_commands, simulate_commands
+from backend.cli import token_commands
+from backend.cli import zenoh_commands
 from backend.cli.errors import CliError
 from backend.core.config import Settings
+from backend.core.logging import configure_logging
 from backend.network.files import NetworkFileError
 from backend.storage.db import DatabaseUrlError
 
 COMMAND_GROUPS = (db_commands, network_commands, serve_commands, simulate_commands, estimate_commands, fleet_commands)
+COMMAND_GROUPS += (token_commands,)
+COMMAND_GROUPS += (zenoh_commands,)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -47,8 +51,9 @@ def load_settings() -> Settings:
 def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
-        logging.basicConfig(level=args.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-        return int(args.handler(args, load_settings()) or 0)
+        settings = load_settings()
+        configure_logging(args.log_level, settings.log_format)
+        return int(args.handler(args, settings) or 0)
     except (CliError, NetworkFileError, DatabaseUrlError) as exc:
         print(f"adhesion: error: {exc}", file=sys.stderr)
         return 2

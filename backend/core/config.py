@@ -4,12 +4,20 @@ from __future__ import annotations
 
 from functools import lru_cache
 from pathlib import Path
+from typing import Literal
 from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 DEFAULT_DATABASE_URL = "sqlite:///adhesion.db"
+# The map loads only its own files. Plotly's WebGL traces (regl) compile their draw calls with
+# Function(), hence 'unsafe-eval'; plotly injects <style> elements, hence style 'unsafe-inline'.
+DEFAULT_CSP = (
+    "default-src 'self'; script-src 'self' 'unsafe-eval'; style-src 'self' 'unsafe-inline'; "
+    "img-src 'self' data: blob:; worker-src 'self' blob:; connect-src 'self'; object-src 'none'; "
+    "base-uri 'self'; form-action 'self'; frame-ancestors 'none'"
+)
 
 
 class Settings(BaseSettings):
@@ -31,6 +39,9 @@ class Settings(BaseSettings):
     zenoh_listen: str = Field(
         "tcp/127.0.0.1:7447", description="Zenoh endpoints the embedded router listens on"
     )
+    zenoh_config: str = Field(
+        "", description="Zenoh config file (json5: TLS, credentials, access control); docs/zenoh_security.md"
+    )
     segment_length_m: float = Field(200.0, gt=10.0, le=5000.0)
     low_adhesion_threshold: float = Field(
         0.09, gt=0.0, lt=1.0, description="mu below this is 'low adhesion' (9 %g braking)"
@@ -43,6 +54,24 @@ class Settings(BaseSettings):
         35, ge=1, description="how long per-second estimates are kept before only rollups remain"
     )
     calibration: str = Field("", description="calibration files, comma-separated")
+
+    # API security and observability (docs/security.md).
+    api_auth: Literal["auto", "open", "required"] = Field(
+        "auto", description="auto: open when serving on a loopback address only, required otherwise"
+    )
+    metrics_public: bool = Field(True, description="/metrics and /readyz answer without a token")
+    token_in_query: bool = Field(True, description="accept ?access_token= on event-stream GETs (EventSource)")
+    cors_origins: str = Field("", description="origins allowed to call the API from a browser, comma-separated")
+    max_body_bytes: int = Field(64 * 1024, ge=0, description="largest request body (bytes), except uploads")
+    max_upload_bytes: int = Field(50 * 2**20, ge=0, description="largest network file upload (bytes)")
+    rate_limit_per_minute: float = Field(600.0, ge=0.0, description="sustained requests per minute per token or IP; 0: off")
+    rate_limit_burst: int = Field(120, ge=1, description="requests allowed at once above the sustained rate")
+    content_security_policy: str = Field(DEFAULT_CSP, description="Content-Security-Policy of every response")
+    hsts_seconds: int = Field(0, ge=0, description="Strict-Transport-Security max-age; 0: not sent (set it behind TLS)")
+    log_format: Literal["text", "json"] = Field("text", description="json: one JSON object per log record")
+    ready_no_frames_minutes: float = Field(
+        5.0, gt=0.0, description="/readyz is degraded when the ingest has had no frame for this long"
+    )
 
     @field_validator("database_url")
     @classmethod
@@ -71,6 +100,10 @@ class Settings(BaseSettings):
     @property
     def calibration_paths(self) -> list[Path]:
         return [Path(p) for p in _split(self.calibration)]
+
+    @property
+    def cors_origin_list(self) -> list[str]:
+        return _split(self.cors_origins)
 
     @property
     def zone(self) -> ZoneInfo:

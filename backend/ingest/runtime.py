@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import ctypes
+import logging
+import os
 import time
+from pathlib import Path
 
+import numpy as np
 from sqlalchemy import Engine
 
 from backend.core.config import Settings
@@ -16,15 +21,77 @@ from backend.storage import migrate, network_store
 from backend.storage.db import session_factory
 from backend.storage.segment_index import SegmentIndex
 from backend.transport.base import Transport
+from estimator.estimation.base import SampleBlock
+from estimator.estimation.vehicle import VehicleEstimators
+from estimator.vehicles import VEHICLE_CLASSES
 
 NO_FRAMES_AFTER_S = 300.0
+_SET_THREADS = ("openblas_set_num_threads", "scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads",
+                "openblas_set_num_threads64_")
+
+log = logging.getLogger(__name__)
+
+
+def single_threaded_blas() -> int:
+    """Make every OpenBLAS loaded in this process single-threaded; returns how many were set.
+
+    The estimators work on matrices of a few dozen elements, where OpenBLAS's thread pool only
+    adds hand-offs: on the shared 2-core machine it made building one vehicle's estimators 0.44 s
+    instead of 0.023 s, and a burst of new vehicles stalled the worker for minutes. numpy and
+    scipy each bring their own OpenBLAS, so each is found among the loaded libraries and set, as
+    ``OPENBLAS_NUM_THREADS=1`` would have before start-up.
+    """
+    try:
+        with open("/proc/self/maps", encoding="utf-8") as maps:
+            paths = sorted({line.split()[-1] for line in maps if "openblas" in os.path.basename(line.split()[-1]).lower()})
+    except OSError:  # not Linux: leave the libraries as they are
+        return 0
+    done = 0
+    for path in paths:
+        try:
+            library = ctypes.CDLL(path)
+        except OSError:
+            continue
+        setter = next((getattr(library, name) for name in _SET_THREADS if hasattr(library, name)), None)
+        if setter is not None:
+            setter(1)
+            done += 1
+    log.debug("OpenBLAS single-threaded in %d libraries", done)
+    return done
 
 
 class IngestSetupError(RuntimeError):
     """The database or the calibration files are not ready for ingest (one line)."""
 
 
-def build_ingest(settings: Settings, engine: Engine, transport: Transport, key_expr: str) -> IngestService:
+WARM_UP_BLOCKS = 12  # 1 s blocks: past the longest estimator window (10 s), so that every kernel has run
+WARM_UP_RATE_HZ = 200.0
+WARM_UP_SPEED_MPS = 30.0
+
+
+def warm_up_estimators(calibrations: Calibrations) -> float:
+    """Run every vehicle class's estimators over a few seconds of noise; returns the seconds taken.
+
+    Some estimator kernels are compiled by numba on their first call in a process (a few seconds
+    of CPU), and building the first estimators fills caches. Done here, before any frame is taken,
+    this start-up cost does not land on the latency of the first vehicles' estimates.
+    """
+    started = time.perf_counter()
+    rng = np.random.default_rng(0)
+    channels = [f"{body}.{quantity}" for body in ("w1", "w2", "w3", "w4", "b1", "b2", "c") for quantity in ("ay", "wz")]
+    n = int(WARM_UP_RATE_HZ)
+    for name, params in VEHICLE_CLASSES.items():
+        estimators = VehicleEstimators(params, calibrations.for_class(name), production_specs())
+        for second in range(WARM_UP_BLOCKS):
+            block = {channel: rng.normal(0.0, 0.05, n) for channel in channels}
+            estimators.push(SampleBlock(float(second), WARM_UP_RATE_HZ, WARM_UP_SPEED_MPS, block))
+    return time.perf_counter() - started
+
+
+def build_ingest(settings: Settings, engine: Engine, transport: Transport, key_expr: str, *,
+                 latency_log: Path | None = None) -> IngestService:
+    """The ingest service on a migrated database; ``latency_log`` is for load tests (see IngestService)."""
+    single_threaded_blas()
     if migrate.current_revision(engine) != migrate.head_revision():
         raise IngestSetupError("database schema is not at the head: run 'adhesion db upgrade' first")
     sessions = session_factory(engine)
@@ -36,9 +103,10 @@ def build_ingest(settings: Settings, engine: Engine, transport: Transport, key_e
         calibrations = Calibrations.from_paths(settings.calibration_paths)
     except CalibrationFileError as exc:
         raise IngestSetupError(str(exc)) from None
+    log.info("estimators warmed up in %.1f s", warm_up_estimators(calibrations))
     sink = IngestSink(sessions, matcher=matcher, segments=segments, calibrations=calibrations, specs=production_specs(),
                       zone=settings.zone, low_threshold=settings.low_adhesion_threshold)
-    return IngestService(transport, sink, key_expr=key_expr)
+    return IngestService(transport, sink, key_expr=key_expr, latency_log=latency_log)
 
 
 def readiness(service: IngestService) -> list[str]:

@@ -1,9 +1,24 @@
 """Live ingest: Zenoh samples → a bounded queue → batches → the storage sink.
 
-The Zenoh callback only enqueues (blocking when the queue is full, so back-pressure reaches the
-publishers through Zenoh's reliable, blocking congestion control instead of frames being
-dropped). One worker thread drains the queue in batches — decode, ledger, estimators, storage in
-one transaction per batch — because per-frame transactions would cost far more than estimation.
+The Zenoh callback only enqueues. When the queue is full it blocks for a while, so that
+back-pressure reaches the publishers through Zenoh's reliable, blocking congestion control; if
+the queue is still full after that, the frame is dropped and counted
+(``frames_dropped_overload``), so that the accounting of what was published stays exact and a
+stuck worker cannot stall the router for everyone. One worker thread drains the queue in
+batches — decode, ledger, estimators, storage in one transaction per batch — because per-frame
+transactions would cost far more than estimation.
+
+A batch that fails for a transient reason (the database stopped, locked or restarting, a deadlock
+victim: ``backend.ingest.sink.transient_database_error``) is kept and retried with backoff until
+the database is back; meanwhile the queue fills (and, once full, drops and counts), and the
+service reports the outage (:meth:`IngestService.storage_problem`, shown by ``/readyz``). The
+sink has dropped the state of the batch's vehicles, so the retried frames claim the ledger again
+and their estimator windows start afresh. A batch that fails for a data reason is not retried:
+its frames are counted as failed (``frames_failed``).
+
+The queue holds about 100 s of a 500-vehicle fleet (50 000 frames of ≈ 12 KiB, ≈ 600 MiB at
+worst): enough to ride out a slow commit or a checkpoint, while a fleet the worker cannot keep
+up with shows as a growing ``adhesion_ingest_queue_depth`` long before anything is dropped.
 """
 
 from __future__ import annotations
@@ -14,17 +29,22 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
+from typing import TextIO
 
 from backend.codec import FRAMES_ALL_KEYEXPR, Frame, Rejection, decode_frame, parse_alive_key
 from backend.core.clock import Clock, SystemClock
 from backend.ingest.metrics import IngestMetrics
-from backend.ingest.sink import IngestSink
+from backend.ingest.sink import BatchResult, IngestSink, transient_database_error
 from backend.transport.base import LivelinessChange, Sample, Transport
 from estimator.vehicles import VEHICLE_CLASSES
 
 log = logging.getLogger(__name__)
 
 ALIVE_KEYEXPR = "adhesion/v1/**/alive"
+RETRY_FIRST_S = 0.5  # first wait before a failed batch is tried again; doubles up to RETRY_MAX_S
+RETRY_MAX_S = 5.0  # a restarted database is used within this long of accepting connections
+STOP_RETRY_S = 10.0  # when stopping, how long a failing batch is still retried before it is counted as failed
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,7 +84,9 @@ class IngestService:
         batch_max: int = 500,
         batch_interval_s: float = 0.25,
         queue_max: int = 50_000,
+        overload_block_s: float = 2.0,
         metrics: IngestMetrics | None = None,
+        latency_log: Path | None = None,
     ) -> None:
         self.transport = transport
         self.sink = sink
@@ -72,6 +94,10 @@ class IngestService:
         self.clock = clock or SystemClock()
         self.batch_max = batch_max
         self.batch_interval_s = batch_interval_s
+        self.overload_block_s = overload_block_s
+        # Load tests: (fleet, vehicle, boot, seq, commit wall-clock ns) of each frame that
+        # completes a stored estimate, joined with the publisher's log of when it was put.
+        self._latency_log: TextIO | None = open(latency_log, "a", encoding="utf-8") if latency_log else None  # noqa: SIM115
         self.metrics = metrics or IngestMetrics()
         self.liveliness = Liveliness()
         self._queue: queue.Queue[_Queued] = queue.Queue(maxsize=queue_max)
@@ -80,6 +106,13 @@ class IngestService:
         self._worker: threading.Thread | None = None
         self._subscriptions: list = []
         self.on_batch: Callable[[int], None] | None = None  # e.g. notify live map clients
+        # Storage outages: a batch kept for retry, and since when (monotonic) it has been failing.
+        self.batch_retries = 0
+        self.storage_outages = 0
+        self._failing_since: float | None = None
+        self._failing_error = ""
+        self._stop_requested_at: float | None = None
+        self.metrics.extra_sources.append(self._retry_metrics)
 
     def start(self) -> None:
         self._worker = threading.Thread(target=self._run, name="ingest-worker", daemon=True)
@@ -92,17 +125,49 @@ class IngestService:
         for subscription in self._subscriptions:
             subscription.close()
         self._subscriptions.clear()
+        self._stop_requested_at = time.monotonic()
         self._stop.set()
         if self._worker is not None:
             self._worker.join(timeout_s)
             if self._worker.is_alive():
                 # Never touch the sink from here while the worker still uses it.
                 log.error("ingest worker still draining after %.0f s (%d frames queued)", timeout_s, self._queue.qsize())
+                return
+        if self._latency_log is not None:
+            self._latency_log.close()
+            self._latency_log = None
+
+    def storage_problem(self) -> str | None:
+        """Why batches are not being stored right now (None: the last batch was stored)."""
+        since = self._failing_since
+        if since is None:
+            return None
+        return f"storage failing for {time.monotonic() - since:.0f} s, batch kept and retried ({self._failing_error})"
+
+    def _retry_metrics(self) -> str:
+        since = self._failing_since
+        return "\n".join([
+            "# HELP adhesion_batch_retries_total Batches tried again after a transient storage failure.",
+            "# TYPE adhesion_batch_retries_total counter",
+            f"adhesion_batch_retries_total {self.batch_retries}",
+            "# HELP adhesion_storage_outages_total Times storage started failing (a batch had to be kept for retry).",
+            "# TYPE adhesion_storage_outages_total counter",
+            f"adhesion_storage_outages_total {self.storage_outages}",
+            "# HELP adhesion_storage_failing_seconds How long storage has been failing (0: the last batch was stored).",
+            "# TYPE adhesion_storage_failing_seconds gauge",
+            f"adhesion_storage_failing_seconds {0.0 if since is None else time.monotonic() - since:.3f}",
+        ]) + "\n"
 
     def _on_sample(self, sample: Sample) -> None:
         now = self.clock.monotonic()
         self.metrics.received(now)
-        self._queue.put(_Queued(sample, now))  # blocks when full: back-pressure, not loss
+        try:
+            self._queue.put(_Queued(sample, now), timeout=self.overload_block_s)  # back-pressure first
+        except queue.Full:
+            self.metrics.dropped_overload()
+            if self.metrics.frames_dropped_overload % 1000 == 1:  # one line per thousand, not a flood
+                log.warning("ingest queue full for %.1f s: frame on %s dropped (%d so far, counted)", self.overload_block_s,
+                            sample.key, self.metrics.frames_dropped_overload)
 
     def _on_liveliness(self, change: LivelinessChange) -> None:
         vehicle = self.liveliness.change(change.key, change.alive)
@@ -139,6 +204,8 @@ class IngestService:
                 self._process(batch)
             while not self._offline.empty():
                 vehicle = self._offline.get()
+                log.info("vehicle %s/%s offline: its open pass is stored and its state dropped", *vehicle,
+                         extra={"event": "vehicle_offline", "fleet": vehicle[0], "vehicle_id": vehicle[1]})
                 try:
                     self.sink.forget(vehicle)  # its state is dropped; its open pass is stored
                 except Exception:
@@ -149,26 +216,76 @@ class IngestService:
         now_ns = self.clock.now_ns()
         frames: list[Frame] = []
         rejections: list[Rejection] = []
+        received: dict[tuple[str, str, str, int], float] = {}
         for item in batch:
             decoded = decode_frame(item.sample.payload, key=item.sample.key, vehicle_classes=VEHICLE_CLASSES, now_ns=now_ns)
             if isinstance(decoded, Rejection):
                 log.warning("frame rejected: %s: %s (fleet=%s vehicle=%s seq=%s)", decoded.reason.value, decoded.detail,
-                            decoded.fleet, decoded.vehicle_id, decoded.seq)
+                            decoded.fleet, decoded.vehicle_id, decoded.seq,
+                            extra={"event": "frame_rejected", "reason": decoded.reason.value, "fleet": decoded.fleet,
+                                   "vehicle_id": decoded.vehicle_id, "boot_id": decoded.boot_id, "seq": decoded.seq})
                 rejections.append(decoded)
             else:
                 frames.append(decoded)
+                received.setdefault((decoded.fleet, decoded.vehicle_id, decoded.boot_id, decoded.seq), item.received_monotonic)
         decoded_at = time.monotonic()
-        try:
-            result = self.sink.process(frames, rejections)
-        except Exception:
-            log.exception("batch of %d frames failed; it was not stored", len(batch))
-            self.metrics.failed_batch()
+        result = self._store(frames, rejections, len(batch))
+        if result is None:
             return
         stored_at = time.monotonic()
+        committed_ns = time.time_ns()
+        sink_s = stored_at - decoded_at
         self.metrics.batch(
             accepted=result.accepted, duplicate=result.duplicate, conflict=result.conflict, rejected=result.rejected,
-            estimates=result.estimates, passes=result.passes, decode_s=decoded_at - started, store_s=stored_at - decoded_at,
-            latencies_s=[stored_at - item.received_monotonic for item in batch],
+            estimates=result.estimates, passes=result.passes, failed=sum(result.failed.values()),
+            stages_s={"decode": decoded_at - started, "estimate": result.estimate_s, "store": max(0.0, sink_s - result.estimate_s)},
+            queue_waits_s=[started - item.received_monotonic for item in batch],
+            latencies_s=[stored_at - received[key] for key in result.completing if key in received],
         )
+        if self._latency_log is not None and result.completing:
+            self._latency_log.write("".join(f"{f}\t{v}\t{b}\t{q}\t{committed_ns}\n" for f, v, b, q in result.completing))
+            self._latency_log.flush()
         if self.on_batch is not None:
             self.on_batch(result.estimates)
+
+    def _store(self, frames: list[Frame], rejections: list[Rejection], size: int) -> BatchResult | None:
+        """The sink's result for the batch, retried while the failure is transient (None: counted as failed)."""
+        delay = RETRY_FIRST_S
+        while True:
+            try:
+                result = self.sink.process(frames, rejections)
+            except Exception as error:
+                transient = transient_database_error(error)
+                if not transient or self._give_up_retrying():
+                    if not transient:
+                        self._failing_since = None  # the database answered: this batch's data is the problem
+                    log.exception("batch of %d frames failed; it was not stored", size,
+                                  extra={"event": "batch_failed", "frames": size})
+                    self.metrics.failed_batch(size)
+                    return None
+                self._note_failure(error, size, delay)
+                time.sleep(delay)  # not the stop event: a stop must not end the retries at once
+                delay = min(2.0 * delay, RETRY_MAX_S)
+                self.batch_retries += 1
+                continue
+            if self._failing_since is not None:
+                log.warning("storage back after %.1f s; the kept batch of %d frames is stored",
+                            time.monotonic() - self._failing_since, size, extra={"event": "storage_recovered"})
+                self._failing_since = None
+            return result
+
+    def _note_failure(self, error: BaseException, size: int, delay: float) -> None:
+        self._failing_error = f"{type(error).__name__}: {str(error).strip().splitlines()[0][:120] if str(error).strip() else ''}"
+        if self._failing_since is None:
+            self._failing_since = time.monotonic()
+            self.storage_outages += 1
+            log.warning("storage failing (%s): batch of %d frames kept, retried with backoff", self._failing_error, size,
+                        extra={"event": "storage_failing", "frames": size})
+        else:
+            log.info("storage still failing after %.0f s (%s); next try in %.1f s", time.monotonic() - self._failing_since,
+                     self._failing_error, delay)
+
+    def _give_up_retrying(self) -> bool:
+        """Only a stopping service gives up, and only after STOP_RETRY_S (the process is going away)."""
+        stop_at = self._stop_requested_at
+        return stop_at is not None and time.monotonic() - stop_at > STOP_RETRY_S

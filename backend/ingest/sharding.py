@@ -11,7 +11,7 @@ import re
 import socket
 from collections.abc import Sequence
 
-from sqlalchemy import Engine, event, select, tuple_
+from sqlalchemy import select, tuple_
 from sqlalchemy.orm import Session, sessionmaker
 
 from backend.storage.models import FrameLedgerEntry, FrameLedgerRange, Vehicle
@@ -26,28 +26,6 @@ def default_worker_id() -> str:
     """``<host>-<pid>``, reduced to the characters a key chunk may hold."""
     host = re.sub(r"[^A-Za-z0-9_.-]", "_", socket.gethostname())[:48] or "host"
     return f"{host}-{os.getpid()}"
-
-
-def sqlite_writers_take_turns(engine: Engine) -> None:
-    """On SQLite, begin every transaction of ``engine`` with ``BEGIN IMMEDIATE``.
-
-    A batch reads (vehicle row, ledger ranges) before it writes. Under the driver's default
-    deferred transactions, a second process that committed in between makes the first one's
-    write fail at once with "database is locked" (its read snapshot is stale; the busy timeout
-    does not apply), and the batch's frames are lost. Taking the write lock at BEGIN makes
-    workers wait their turn (up to the busy timeout) instead. Call it right after creating the
-    engine of an ingest process that shares its SQLite file with another writer.
-    """
-    if engine.dialect.name != "sqlite":
-        return
-
-    @event.listens_for(engine, "connect")
-    def _driver_leaves_transactions_to_us(dbapi_connection, _record) -> None:  # type: ignore[no-untyped-def]
-        dbapi_connection.isolation_level = None
-
-    @event.listens_for(engine, "begin")
-    def _begin_immediate(connection) -> None:  # type: ignore[no-untyped-def]
-        connection.exec_driver_sql("BEGIN IMMEDIATE")
 
 
 def stored_frames(session: Session, fleet: str, vehicle_id: str, ids: Sequence[FrameId]) -> set[FrameId]:

@@ -2,8 +2,15 @@
 
 Each batch is one transaction: frames are claimed in the ledger (a frame seen before is dropped
 as a duplicate, or a conflict when its content differs), the vehicle's counters move by what the
-batch did, and the passes that ended are stored with their estimates and rollups. Estimator
+batch did, the estimates are stored, and the passes that ended are stored with their rollups
+(and linked to their estimates). Estimator
 state lives in memory, one stream per vehicle, and only ever sees frames the ledger accepted.
+
+Vehicles are written in sorted key order, so that two workers holding the same vehicles (a
+hand-over) lock their rows in the same order instead of deadlocking. A failure is either
+transient (:func:`transient_database_error`: the database away or locked, a deadlock or
+serialization victim), which fails the whole batch for the caller to retry, or about the data
+(a frame the estimators cannot digest), which rolls back that vehicle's part only.
 """
 
 from __future__ import annotations
@@ -11,11 +18,14 @@ from __future__ import annotations
 import datetime as dt
 import logging
 import math
+import sqlite3
+import time
 from collections import Counter, defaultdict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from zoneinfo import ZoneInfo
 
+from sqlalchemy import exc as sa_exc
 from sqlalchemy import func, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session, sessionmaker
@@ -24,12 +34,13 @@ from backend.codec import Frame, Rejection, frame_digest
 from backend.network.matching import MapMatcher
 from backend.pipeline.calibrations import Calibrations
 from backend.pipeline.passes import PassBuilder
+from backend.pipeline.sensor_health import FleetHealthReference, VehicleHealthTracker
 from backend.pipeline.vehicle_stream import EstimateRecord, VehicleStream
-from backend.storage.estimates_store import store_pass, store_unplaced
+from backend.storage.estimates_store import store_estimates, store_pass
 from backend.storage.ledger import Claim, FrameRef, claim_frames
 from backend.storage.models import Vehicle, VehicleBoot, VehicleRejection
 from backend.storage.segment_index import SegmentIndex
-from backend.storage.vehicles_store import vehicle_pk
+from backend.storage.vehicles_store import frames_missing_of, load_health, vehicle_pk
 from estimator.estimation.vehicle import EstimatorSpec, VehicleEstimators
 from estimator.vehicles import VEHICLE_CLASSES
 
@@ -37,6 +48,36 @@ from estimator.vehicles import VEHICLE_CLASSES
 log = logging.getLogger(__name__)
 
 UNKNOWN_CLASS = "unknown"  # a vehicle known only from rejected frames
+# SQLite reports a busy or unreachable file and a bad statement with the same exception class.
+_SQLITE_TRANSIENT = ("database is locked", "database table is locked", "database is busy", "disk i/o error",
+                     "unable to open database file")
+
+
+def transient_database_error(error: BaseException) -> bool:
+    """Whether the same batch may succeed later: the database is away, locked or chose a victim.
+
+    True for a lost or refused connection (PostgreSQL restarting, a pool timeout), a deadlock or
+    serialization failure, and SQLite's "database is locked" (another connection holds the lock
+    past the busy timeout). False for a failure about the data (a constraint, a bad value, an
+    estimator that cannot digest a frame), which retrying would only repeat. The exception's
+    causes are looked at too: a rollback that fails on a dead connection hides the first error.
+    """
+    seen: set[int] = set()
+    current: BaseException | None = error
+    while current is not None and id(current) not in seen:
+        seen.add(id(current))
+        if isinstance(current, sa_exc.DisconnectionError | sa_exc.TimeoutError):  # a dead pooled connection, a full pool
+            return True
+        if isinstance(current, sa_exc.DBAPIError):
+            if current.connection_invalidated:
+                return True
+            if isinstance(current.orig, sqlite3.Error):
+                if isinstance(current, sa_exc.OperationalError) and any(t in str(current.orig).lower() for t in _SQLITE_TRANSIENT):
+                    return True
+            elif isinstance(current, sa_exc.OperationalError | sa_exc.InterfaceError):
+                return True  # psycopg: connection lost or refused, deadlock, serialization, shutdown, resources
+        current = current.__cause__ or current.__context__
+    return False
 
 
 @dataclass
@@ -49,6 +90,8 @@ class BatchResult:
     passes: int = 0
     records: list[EstimateRecord] = field(default_factory=list)
     failed: dict[tuple[str, str], int] = field(default_factory=dict)  # frames per vehicle not processed
+    completing: list[tuple[str, str, str, int]] = field(default_factory=list)  # (fleet, vehicle, boot, seq) whose estimate was stored
+    estimate_s: float = 0.0  # time in the estimators (the rest of a batch is storage)
 
     def add(self, other: BatchResult) -> None:
         self.accepted += other.accepted
@@ -58,6 +101,8 @@ class BatchResult:
         self.estimates += other.estimates
         self.passes += other.passes
         self.records.extend(other.records)
+        self.completing.extend(other.completing)
+        self.estimate_s += other.estimate_s
 
 
 @dataclass
@@ -66,6 +111,7 @@ class _VehicleState:
     stream: VehicleStream
     passes: PassBuilder = field(default_factory=PassBuilder)
     missing_reported: int = 0
+    last_seq: dict[str, int] = field(default_factory=dict)  # per boot: the last seq this worker accepted
 
 
 class IngestSink:
@@ -94,6 +140,7 @@ class IngestSink:
         self._max_gap_s = max_gap_s
         self._now = now
         self._vehicles: dict[tuple[str, str], _VehicleState] = {}
+        self._fleet_health = FleetHealthReference()  # sensor health: what is normal over the fleet
 
     def process(self, frames: Sequence[Frame], rejections: Sequence[Rejection] = ()) -> BatchResult:
         """Store one batch (frames of any vehicles, each vehicle's in order)."""
@@ -102,10 +149,16 @@ class IngestSink:
         by_vehicle: dict[tuple[str, str], list[Frame]] = defaultdict(list)
         for frame in frames:
             by_vehicle[frame.vehicle].append(frame)
+        rejected = self._rejections_by_vehicle(rejections, result)
         try:
             with self._sessions() as session, session.begin():
-                self._count_rejections(session, rejections, result, now)
-                for key, vehicle_frames in by_vehicle.items():
+                # Sorted: every worker locks vehicle rows in the same order (no deadlock between them).
+                for key in sorted(by_vehicle.keys() | rejected.keys()):
+                    if key in rejected:
+                        self._store_rejections(session, key, rejected[key], now)
+                    vehicle_frames = by_vehicle.get(key)
+                    if not vehicle_frames:
+                        continue
                     # One vehicle's failure (a frame its estimators cannot digest) rolls back that
                     # vehicle's part only; the others in the batch are stored.
                     part = BatchResult()
@@ -113,8 +166,13 @@ class IngestSink:
                         with session.begin_nested():
                             self._process_vehicle(session, key, vehicle_frames, part, now)
                         result.add(part)
-                    except Exception:
-                        log.exception("frames of %s/%s could not be processed; counted as failed", *key)
+                    except Exception as error:
+                        if transient_database_error(error):
+                            raise  # the transaction is lost or a deadlock victim: the caller retries the batch
+                        log.exception("frames of %s/%s could not be processed; counted as failed", *key,
+                                      extra={"event": "vehicle_frames_failed", "fleet": key[0], "vehicle_id": key[1],
+                                             "frames": len(vehicle_frames),
+                                             "seq_first": vehicle_frames[0].seq, "seq_last": vehicle_frames[-1].seq})
                         self._vehicles.pop(key, None)  # its estimator state ran ahead of the database
                         result.failed[key] = len(vehicle_frames)
         except Exception:
@@ -135,7 +193,7 @@ class IngestSink:
                 if state is None:
                     continue
                 for p in state.passes.flush():
-                    stored += store_pass(session, state.pk, p, self._zone, self._threshold) is not None
+                    stored += store_pass(session, state.pk, p, self._zone, self._threshold, estimates_stored=True) is not None
         return stored
 
     def stream_counters(self) -> dict[str, int]:
@@ -151,6 +209,7 @@ class IngestSink:
         """Drop a vehicle's in-memory state (it went offline); its open pass is stored first."""
         self.flush(vehicle)
         self._vehicles.pop(vehicle, None)
+        self._fleet_health.forget(vehicle)
 
     def _state(self, session: Session, frame: Frame, now: dt.datetime) -> _VehicleState:
         state = self._vehicles.get(frame.vehicle)
@@ -159,7 +218,9 @@ class IngestSink:
             # A vehicle first seen through a rejected frame was recorded with an unknown class.
             session.execute(update(Vehicle).where(Vehicle.id == pk, Vehicle.vehicle_class == UNKNOWN_CLASS).values(vehicle_class=frame.vehicle_class))
             estimators = VehicleEstimators(VEHICLE_CLASSES[frame.vehicle_class], self._calibrations.for_class(frame.vehicle_class), self._specs)
-            stream = VehicleStream(frame.fleet, frame.vehicle_id, estimators, self._matcher, self._max_gap_s)
+            health = VehicleHealthTracker(frame.vehicle_class, frame.vehicle, self._fleet_health)
+            health.restore(load_health(session, pk))  # a restarted worker keeps the flags it had
+            stream = VehicleStream(frame.fleet, frame.vehicle_id, estimators, self._matcher, self._max_gap_s, health)
             state = self._vehicles[frame.vehicle] = _VehicleState(pk, stream)
         return state
 
@@ -171,57 +232,77 @@ class IngestSink:
         duplicate = sum(c is Claim.DUPLICATE for c in claims)
         conflict = sum(c is Claim.CONFLICT for c in claims)
         records: list[EstimateRecord] = []
+        started = time.perf_counter()
         for frame in accepted:
-            records.extend(state.stream.push(frame))
-        unplaced = []
+            completed = state.stream.push(frame)
+            if any(math.isfinite(r.mu) for r in completed):
+                result.completing.append((frame.fleet, frame.vehicle_id, frame.boot_id, frame.seq))
+            records.extend(completed)
+        result.estimate_s += time.perf_counter() - started
+        # Estimates are stored with the frame that completes them (latency, interfaces.md §3)
+        # and linked to their pass when it ends. Off the map, or direction not known yet: in no pass.
+        located = []
         for record in records:
             segment = self._segments.find(record.line_id, record.chainage_m)
-            if segment is None or record.direction is None:
-                unplaced.append(record)  # off the map, or direction not known yet: kept, in no pass
-                segment = None
+            located.append((record, segment if segment is not None and record.direction is not None else None))
+        store_estimates(session, state.pk, located)
+        for record, segment in located:
             for p in state.passes.add(record, segment):
-                result.passes += store_pass(session, state.pk, p, self._zone, self._threshold) is not None
-        store_unplaced(session, state.pk, unplaced)
+                result.passes += store_pass(session, state.pk, p, self._zone, self._threshold, estimates_stored=True) is not None
         result.estimates += sum(math.isfinite(r.mu) for r in records)
         result.records.extend(records)
-        missing = state.stream.counters.missing - state.missing_reported
-        state.missing_reported = state.stream.counters.missing
+        for boot_id, seqs in _max_seq_by_boot(accepted).items():
+            _note_boot(session, state.pk, boot_id, seqs, now)
         last = max(accepted, key=lambda f: f.t_end_ns) if accepted else None
         values: dict = {
             "frames_accepted": Vehicle.frames_accepted + len(accepted),
             "frames_duplicate": Vehicle.frames_duplicate + duplicate,
             "frames_conflict": Vehicle.frames_conflict + conflict,
-            "frames_missing": Vehicle.frames_missing + missing,
             "frames_off_map": Vehicle.frames_off_map + sum(r.line_id is None for r in records),
         }
+        if not _continues(state.last_seq, accepted):
+            # From the boots and the ledger, not this worker's memory: right over restarts and
+            # workers. Frames that only extend a boot's run seamlessly cannot change it (max_seq
+            # and frames_seen grow together), so the steady state skips the subquery.
+            values["frames_missing"] = frames_missing_of(session.get_bind().dialect.name, Vehicle.id)
+        for frame in accepted:
+            state.last_seq[frame.boot_id] = max(frame.seq, state.last_seq.get(frame.boot_id, frame.seq))
         if last is not None:
             placed = next((r for r in reversed(records) if r.line_id is not None), None)
             values.update(last_frame_at=dt.datetime.fromtimestamp(last.t_end_ns / 1e9, tz=dt.UTC), last_lat=last.lat, last_lon=last.lon)
             if placed is not None:
                 values.update(last_line_id=placed.line_id, last_chainage_m=placed.chainage_m)
+        health = state.stream.health.pending() if state.stream.health is not None else None
+        if health is not None:
+            values["health"] = health
         session.execute(update(Vehicle).where(Vehicle.id == state.pk).values(**values))
-        for boot_id, seqs in _max_seq_by_boot(accepted).items():
-            _note_boot(session, state.pk, boot_id, seqs, now)
+        if health is not None:
+            state.stream.health.persisted(health)  # a failed batch drops the whole state anyway
         result.accepted += len(accepted)
         result.duplicate += duplicate
         result.conflict += conflict
 
-    def _count_rejections(self, session: Session, rejections: Sequence[Rejection], result: BatchResult, now: dt.datetime) -> None:
+    @staticmethod
+    def _rejections_by_vehicle(rejections: Sequence[Rejection], result: BatchResult) -> dict[tuple[str, str], Counter[str]]:
+        """Counts every rejection in ``result``; returns those that name a vehicle, per vehicle and reason."""
         per_vehicle: dict[tuple[str, str], Counter[str]] = defaultdict(Counter)
         for rejection in rejections:
             result.rejected[rejection.reason.value] += 1
             if rejection.fleet and rejection.vehicle_id:
                 per_vehicle[(rejection.fleet, rejection.vehicle_id)][rejection.reason.value] += 1
-        for (fleet, vehicle_id), reasons in per_vehicle.items():
-            state = self._vehicles.get((fleet, vehicle_id))
-            pk = state.pk if state else vehicle_pk(session, fleet, vehicle_id, UNKNOWN_CLASS, now)
-            session.execute(update(Vehicle).where(Vehicle.id == pk).values(frames_rejected=Vehicle.frames_rejected + sum(reasons.values())))
-            insert = postgresql.insert if session.get_bind().dialect.name == "postgresql" else sqlite.insert
-            for reason, count in reasons.items():
-                statement = insert(VehicleRejection).values(vehicle_pk=pk, reason=reason, count=count)
-                session.execute(statement.on_conflict_do_update(
-                    index_elements=["vehicle_pk", "reason"], set_={"count": VehicleRejection.count + statement.excluded.count}
-                ))
+        return per_vehicle
+
+    def _store_rejections(self, session: Session, key: tuple[str, str], reasons: Counter[str], now: dt.datetime) -> None:
+        fleet, vehicle_id = key
+        state = self._vehicles.get(key)
+        pk = state.pk if state else vehicle_pk(session, fleet, vehicle_id, UNKNOWN_CLASS, now)
+        session.execute(update(Vehicle).where(Vehicle.id == pk).values(frames_rejected=Vehicle.frames_rejected + sum(reasons.values())))
+        insert = postgresql.insert if session.get_bind().dialect.name == "postgresql" else sqlite.insert
+        for reason, count in sorted(reasons.items()):
+            statement = insert(VehicleRejection).values(vehicle_pk=pk, reason=reason, count=count)
+            session.execute(statement.on_conflict_do_update(
+                index_elements=["vehicle_pk", "reason"], set_={"count": VehicleRejection.count + statement.excluded.count}
+            ))
 
 
 def _greatest(session: Session, statement):  # type: ignore[no-untyped-def]
@@ -237,6 +318,16 @@ def _max_seq_by_boot(frames: Sequence[Frame]) -> dict[str, tuple[int, int]]:
         top, n = out.get(frame.boot_id, (-1, 0))
         out[frame.boot_id] = (max(top, frame.seq), n + 1)
     return out
+
+
+def _continues(last_seq: dict[str, int], accepted: Sequence[Frame]) -> bool:
+    """Whether ``accepted`` (in order) only extends, seq by seq, runs this worker already holds."""
+    expected = dict(last_seq)
+    for frame in accepted:
+        if expected.get(frame.boot_id) != frame.seq - 1:
+            return False
+        expected[frame.boot_id] = frame.seq
+    return True
 
 
 def _note_boot(session: Session, pk: int, boot_id: str, seqs: tuple[int, int], now: dt.datetime) -> None:

@@ -56,6 +56,8 @@ def read_network_file(path: str | Path) -> ParsedNetwork:
         raise NetworkFileError(f"{path}: not a UTF-8 text file") from None
     except json.JSONDecodeError as exc:
         raise NetworkFileError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    except RecursionError:  # the parser recurses per level: a hostile file can nest deeper than the stack
+        raise NetworkFileError(f"{path}: JSON nested too deeply") from None
     try:
         return parse_network(document)
     except NetworkFileError as exc:

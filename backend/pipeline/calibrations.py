@@ -24,7 +24,7 @@ def read_calibration(path: str | Path) -> CalibrationSet:
         raise CalibrationFileError(f"{path}: no such calibration file")
     try:
         return CalibrationSet.from_json(json.loads(path.read_text(encoding="utf-8")))
-    except (json.JSONDecodeError, UnicodeDecodeError):
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError):  # RecursionError: nested past the parser's stack
         raise CalibrationFileError(f"{path}: not a JSON calibration file") from None
     except CalibrationError as exc:
         raise CalibrationFileError(f"{path}: {exc}") from None

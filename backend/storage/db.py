@@ -60,3 +60,25 @@ def transaction(factory: sessionmaker[Session]) -> Iterator[Session]:
     """A session whose work is committed on success and rolled back on any error."""
     with factory() as session, session.begin():
         yield session
+
+
+def sqlite_writers_take_turns(engine: Engine) -> None:
+    """On SQLite, begin every transaction of ``engine`` with ``BEGIN IMMEDIATE``.
+
+    A batch reads (vehicle row, ledger ranges) before it writes. Under the driver's default
+    deferred transactions, a second process that committed in between makes the first one's
+    write fail at once with "database is locked" (its read snapshot is stale; the busy timeout
+    does not apply), and the batch's frames are lost. Taking the write lock at BEGIN makes
+    workers wait their turn (up to the busy timeout) instead. Call it right after creating the
+    engine of an ingest process that shares its SQLite file with another writer.
+    """
+    if engine.dialect.name != "sqlite":
+        return
+
+    @event.listens_for(engine, "connect")
+    def _driver_leaves_transactions_to_us(dbapi_connection, _record) -> None:  # type: ignore[no-untyped-def]
+        dbapi_connection.isolation_level = None
+
+    @event.listens_for(engine, "begin")
+    def _begin_immediate(connection) -> None:  # type: ignore[no-untyped-def]
+        connection.exec_driver_sql("BEGIN IMMEDIATE")

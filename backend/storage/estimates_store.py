@@ -2,8 +2,10 @@
 
 A pass is stored when it has ended, together with the estimates that refer to it, and the
 segment × hour and segment × day rollups are updated at once from the same numbers, so the maps
-never show a pass that is half counted. Estimates that match no segment (off the map) are
-stored without a pass. Rollup rows are read ``FOR UPDATE`` on PostgreSQL, so two ingest workers
+never show a pass that is half counted (the running sums behind the seasonal map,
+``rollup_cumulative``, in the same transaction). Estimates that match no segment (off the map) are
+stored without a pass. The live path stores every estimate at once (:func:`store_estimates`,
+for its latency) and only links it to its pass when the pass ends. Rollup rows are read ``FOR UPDATE`` on PostgreSQL, so two ingest workers
 adding passes to the same segment serialise instead of losing a count.
 """
 
@@ -16,13 +18,13 @@ from collections.abc import Sequence
 from zoneinfo import ZoneInfo
 
 import numpy as np
-from sqlalchemy import func, insert, select
+from sqlalchemy import func, insert, select, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
 from backend.pipeline.passes import Pass
 from backend.pipeline.vehicle_stream import EstimateRecord
-from backend.storage import histogram
+from backend.storage import histogram, rollup_cumulative
 from backend.storage.models import Estimate, Pass as PassRow, SegmentDayRollup, SegmentHourRollup
 
 NS = 1_000_000_000
@@ -54,8 +56,27 @@ def store_unplaced(session: Session, vehicle_pk: int, records: Sequence[Estimate
     return len(rows)
 
 
-def store_pass(session: Session, vehicle_pk: int, p: Pass, zone: ZoneInfo, low_threshold: float) -> int | None:
-    """Store one ended pass, its estimates, and its share of the rollups; returns the pass id."""
+def store_estimates(session: Session, vehicle_pk: int, placed: Sequence[tuple[EstimateRecord, str | None]]) -> int:
+    """Per-second estimates as they are made, each with its segment (or none: off the map).
+
+    The live path stores an estimate in the batch of the frame that completes it, so that its
+    latency is not the length of a pass; :func:`store_pass` links it to its pass once the pass
+    has ended (``estimates_stored=True``). One multi-row insert for the lot.
+    """
+    rows = [_estimate_row(r, vehicle_pk, segment_id, None) for r, segment_id in placed if math.isfinite(r.mu)]
+    if rows:
+        session.execute(insert(Estimate), rows)
+    return len(rows)
+
+
+def store_pass(session: Session, vehicle_pk: int, p: Pass, zone: ZoneInfo, low_threshold: float,
+               *, estimates_stored: bool = False) -> int | None:
+    """Store one ended pass, its estimates, and its share of the rollups; returns the pass id.
+
+    With ``estimates_stored`` the estimates are already in the table (:func:`store_estimates`)
+    and are only linked to the pass: the vehicle's estimates on this segment and direction
+    between entry and exit that belong to no pass yet.
+    """
     valid = p.valid()
     if not valid:
         return None
@@ -71,7 +92,15 @@ def store_pass(session: Session, vehicle_pk: int, p: Pass, zone: ZoneInfo, low_t
     )
     session.add(row)
     session.flush()
-    session.execute(insert(Estimate), [_estimate_row(r, vehicle_pk, p.segment_id, row.id) for r in valid])
+    if estimates_stored:
+        session.execute(
+            update(Estimate)
+            .where(Estimate.vehicle_pk == vehicle_pk, Estimate.time.between(row.entered_at, row.left_at),
+                   Estimate.segment_id == p.segment_id, Estimate.direction == p.direction, Estimate.pass_id.is_(None))
+            .values(pass_id=row.id)
+        )
+    else:
+        session.execute(insert(Estimate), [_estimate_row(r, vehicle_pk, p.segment_id, row.id) for r in valid])
     _add_to_rollups(session, vehicle_pk, p.segment_id, p.direction, valid, zone, low_threshold)
     return row.id
 
@@ -134,6 +163,8 @@ def _update_day(session: Session, segment_id: str, day: dt.date, direction: str,
     row = _locked(session, SegmentDayRollup, key, {"n_obs": 0, "n_passes": 0, "n_vehicles": 0, "mu_min": math.inf, "mu_p10": 0.0,
                                                    "mu_median": 0.0, "low_hours": 0, "mu_hist": _empty_hist(), "updated_at": now})
     merged = histogram.decode(row.mu_hist) + counts
+    new_day = row.n_obs == 0  # created empty just now by _locked
+    was_low = not new_day and row.mu_p10 < low_threshold
     row.n_obs += len(mus)
     row.n_passes += int(counts_pass)
     row.mu_min = min(row.mu_min, min(mus))
@@ -149,3 +180,6 @@ def _update_day(session: Session, segment_id: str, day: dt.date, direction: str,
         select(SegmentHourRollup.hour, SegmentHourRollup.mu_hist).filter_by(segment_id=segment_id, local_day=day, direction=direction)
     )
     row.low_hours = sum(1 << hour for hour, blob in hours if histogram.quantile(histogram.decode(blob), 0.1) < low_threshold)
+    session.flush()
+    rollup_cumulative.add_day(session, segment_id, direction, day, counts, new_day, int(row.mu_p10 < low_threshold) - int(was_low),
+                              low_threshold)

@@ -63,7 +63,10 @@ def vehicles_in_hour(
     if segment_ids is not None and not segment_ids:
         return {}
     start, end = hour_window(day, hour, zone)
-    query = select(Pass.segment_id, Pass.vehicle_pk, Pass.entered_at).where(Pass.entered_at >= start, Pass.entered_at < end)
+    # local_day (the local day of entry, indexed) first: passes has no index on entered_at alone.
+    query = select(Pass.segment_id, Pass.vehicle_pk, Pass.entered_at).where(
+        Pass.local_day == day, Pass.entered_at >= start, Pass.entered_at < end
+    )
     if segment_ids is not None:
         query = query.where(Pass.segment_id.in_(segment_ids))
     if direction != "both":

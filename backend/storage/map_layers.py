@@ -83,11 +83,16 @@ def baseline_counts(session: Session, day: dt.date, direction: str, threshold: f
     windows = []
     span = dt.timedelta(days=BASELINE_HALF_WIDTH_DAYS)
     for years_back in range(1, BASELINE_YEARS + 1):
+        if day.year - years_back < dt.MINYEAR:
+            break  # no earlier year in the calendar (a fuzzed date like 0005-03-07 was a 500)
         try:
             centre = day.replace(year=day.year - years_back)
         except ValueError:  # 29 February
             centre = day.replace(year=day.year - years_back, day=28)
-        windows.append(SegmentDayRollup.local_day.between(centre - span, centre + span))
+        start = centre - span if centre - dt.date.min > span else dt.date.min
+        windows.append(SegmentDayRollup.local_day.between(start, centre + span))
+    if not windows:
+        return {}
     query = (
         select(SegmentDayRollup.segment_id, func.count(), func.sum(case((SegmentDayRollup.mu_p10 < threshold, 1), else_=0)))
         .where(SegmentDayRollup.direction == direction, or_(*windows))

@@ -224,7 +224,9 @@ class SegmentHourRollup(Base):
     __table_args__ = (
         CheckConstraint("hour >= 0 AND hour <= 23", name="ck_rollup_hour_range"),
         CheckConstraint("direction IN ('increasing', 'decreasing', 'both')", name="ck_rollup_hour_direction"),
-        Index("ix_rollup_hour_day", "local_day"),
+        # The hourly map asks for one direction, day and hour: (local_day) alone read every hour
+        # and direction of the day to keep one in 72 (EXPLAIN in docs/scale_out.md).
+        Index("ix_rollup_hour_direction_day_hour", "direction", "local_day", "hour"),
     )
 
 
@@ -248,7 +250,33 @@ class SegmentDayRollup(Base):
 
     __table_args__ = (
         CheckConstraint("direction IN ('increasing', 'decreasing', 'both')", name="ck_rollup_day_direction"),
-        Index("ix_rollup_day_day", "local_day"),
+        # Every map query asks for one direction over a day or a range of days (EXPLAIN in
+        # docs/scale_out.md): (direction, local_day) keeps that range contiguous.
+        Index("ix_rollup_day_direction_day", "direction", "local_day"),
+    )
+
+
+class SegmentCumulativeRollup(Base):
+    """Per segment × direction × observed local day: running sums of the day rollups up to and
+    including that day (backend.storage.rollup_cumulative), so a seasonal range is two rows.
+
+    Derived from ``rollup_segment_day`` (rebuildable); ``days_low`` counts days whose p10 μ was
+    below ``low_threshold``. The primary key's order serves the query "latest row at or before a
+    day for this segment and direction".
+    """
+
+    __tablename__ = "rollup_segment_cumulative"
+
+    segment_id: Mapped[str] = mapped_column(ForeignKey("segments.segment_id"), primary_key=True)
+    direction: Mapped[str] = mapped_column(String(10), primary_key=True)
+    local_day: Mapped[dt.date] = mapped_column(Date, primary_key=True)
+    days_observed: Mapped[int] = mapped_column(Integer)
+    days_low: Mapped[int] = mapped_column(Integer)
+    low_threshold: Mapped[float] = mapped_column(Float)
+    mu_hist: Mapped[bytes] = mapped_column(LargeBinary)  # running sum, u4 per bin
+
+    __table_args__ = (
+        CheckConstraint("direction IN ('increasing', 'decreasing', 'both')", name="ck_rollup_cumulative_direction"),
     )
 
 
@@ -269,3 +297,21 @@ class SegmentBaseline(Base):
     __table_args__ = (
         CheckConstraint("week_of_year >= 1 AND week_of_year <= 53", name="ck_baseline_week"),
     )
+
+
+class ApiToken(Base):
+    """An API token: its name, scopes and the SHA-256 of its secret (never the secret itself).
+
+    Revoked and expired tokens are kept (they answer "who had access when"); docs/security.md.
+    """
+
+    __tablename__ = "api_tokens"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    name: Mapped[str] = mapped_column(String(64), unique=True)
+    scopes: Mapped[str] = mapped_column(String(64))  # space-separated, e.g. "read" or "admin read"
+    secret_sha256: Mapped[str] = mapped_column(String(64), unique=True)  # hex digest
+    created_at: Mapped[dt.datetime]
+    last_used_at: Mapped[dt.datetime | None]
+    revoked_at: Mapped[dt.datetime | None]
+    expires_at: Mapped[dt.datetime | None]

@@ -5,11 +5,13 @@ from __future__ import annotations
 import datetime as dt
 from typing import Any
 
-from sqlalchemy import ColumnElement, func, select, update
+from sqlalchemy import ColumnElement, Integer, cast, func, select, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session, aliased
 
 from backend.storage.models import FrameLedgerEntry, FrameLedgerRange, Vehicle, VehicleBoot
+
+_BIGINT_MAX = 2**63 - 1  # frames_missing saturates here rather than overflow the column
 
 
 def vehicle_pk(session: Session, fleet: str, vehicle_id: str, vehicle_class: str, now: dt.datetime) -> int:
@@ -63,12 +65,15 @@ def frames_missing_of(dialect: str, vehicle_pk: ColumnElement[int]) -> ColumnEle
     # SQLite's min() is NULL when either side is: coalesce each side with the other first.
     first = least(func.coalesce(first_entry, first_range), func.coalesce(first_range, first_entry))
     # A boot row without ledger rows cannot happen (both are written in one transaction): count 0.
-    first = func.coalesce(first, boot.max_seq + 1 - boot.frames_seen)
-    return (
-        select(func.coalesce(func.sum(boot.max_seq - first + 1 - boot.frames_seen), 0))
-        .where(boot.vehicle_pk == vehicle_pk)
-        .scalar_subquery()
-    )
+    first = func.coalesce(first, boot.max_seq - (boot.frames_seen - 1))
+    # Grouped so that no step leaves BIGINT (seq reaches 2**63 - 1), and the sum saturates there:
+    # SQLite's sum() raises on overflow (total() is a float, exact below 2**53), PostgreSQL's is numeric.
+    per_boot = (boot.max_seq - first) - (boot.frames_seen - 1)
+    if dialect == "postgresql":
+        total = func.least(func.coalesce(func.sum(per_boot), 0), _BIGINT_MAX)
+    else:
+        total = cast(func.min(func.total(per_boot), _BIGINT_MAX), Integer)
+    return select(total).where(boot.vehicle_pk == vehicle_pk).scalar_subquery()
 
 
 def refresh_frames_missing(session: Session, pk: int) -> None:

@@ -209,7 +209,11 @@ def parse_vehicles(spec: str) -> list[str]:
     """
     path = Path(spec)
     if path.is_file():
-        items = [line.split("#", 1)[0].strip() for line in path.read_text(encoding="utf-8").splitlines()]
+        try:
+            text = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError:
+            raise ZenohConfigError(f"--vehicles {spec}: not a UTF-8 text file of vehicle ids") from None
+        items = [line.split("#", 1)[0].strip() for line in text.splitlines()]
     elif "," in spec:
         items = [part.strip() for part in spec.split(",")]
     else:

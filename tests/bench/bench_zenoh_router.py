@@ -1,6 +1,6 @@
 """Sizing the secured router: its start-up time and the puts per second one vehicle gets through it.
 
-    .venv/bin/python deploy/zenoh/bench_router.py --vehicles 50 5000 --puts 20000
+    .venv/bin/python -m tests.bench.bench_zenoh_router --vehicles 50 5000 --puts 20000
 
 For each fleet size, writes a fleet config (test CA) in a temporary directory, opens a router with
 it on loopback, one ingest worker and the last vehicle of the fleet (the ACL's last rules), and
@@ -11,15 +11,13 @@ then the same without TLS, credentials or access control, for comparison. Prints
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from backend.transport.zenoh_config import load_config, write_fleet_config  # noqa: E402
-from backend.transport.zenoh_transport import ZenohTransport  # noqa: E402
+from backend.transport.zenoh_config import load_config, write_fleet_config
+from backend.transport.zenoh_transport import ZenohTransport
 
 PAYLOAD = b"x" * 4000
 

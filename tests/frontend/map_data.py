@@ -28,7 +28,7 @@ from sqlalchemy import func, insert, select, update
 from backend.network.files import read_network_file
 from backend.pipeline.passes import Pass
 from backend.pipeline.vehicle_stream import EstimateRecord
-from backend.storage import histogram, migrate, network_store
+from backend.storage import histogram, migrate, network_store, rollup_cumulative
 from backend.storage.db import make_engine, session_factory, transaction
 from backend.storage.estimates_store import store_pass, store_unplaced
 from backend.storage.models import Estimate, Segment, SegmentDayRollup, SegmentHourRollup, Vehicle
@@ -340,5 +340,6 @@ def build(database_url: str, *, day: dt.date | None = None, history_days: tuple[
                 for shift in range(5):
                     _known_pass(session, segment, "V101", local(day - dt.timedelta(days=365 + shift), 6, 30), (known.last_year_mu,) * 3)
         _vehicles(session, segments, now)
+        rollup_cumulative.rebuild(session, THRESHOLD)  # the bulk days above bypass the live writer's running sums
     engine.dispose()
     return MapData(database_url, day, KNOWN, len(segments))

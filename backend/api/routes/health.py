@@ -50,6 +50,10 @@ def ingest_problems(ingest: Any, no_frames_after_s: float, now_monotonic: float 
     reasons = []
     if _session_closed(getattr(ingest, "transport", None)):
         reasons.append("zenoh session closed")
+    storage = getattr(ingest, "storage_problem", None)  # batches kept for retry while the database is away
+    problem = storage() if callable(storage) else None
+    if problem:
+        reasons.append(problem)
     last = ingest.metrics.last_frame_monotonic
     if last is None:
         reasons.append("no frames received yet")

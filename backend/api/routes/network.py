@@ -26,7 +26,7 @@ def segments(
     session: SessionDep,
     line_id: LineIdQuery = None,
     limit: Annotated[int | None, Query(ge=1, le=100_000, description="page size (default: all)")] = None,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0,  # bounded: a larger one overflows SQLite's INTEGER (500)
 ) -> dict[str, Any]:
     rows = network_store.list_segments(session, line_id=line_id, limit=limit, offset=offset)
     features = [
@@ -76,6 +76,8 @@ def _import_document(sessions: sessionmaker[Session], body: bytes, segment_lengt
         parsed = parse_network(json.loads(body))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise HTTPException(422, f"the body is not valid JSON ({exc})") from None
+    except RecursionError:  # the parser recurses per level: a hostile body can nest deeper than the stack (was a 500)
+        raise HTTPException(422, "the body is JSON nested too deeply for a network file") from None
     except NetworkFileError as exc:
         raise HTTPException(422, str(exc)) from None
     with transaction(sessions) as session:

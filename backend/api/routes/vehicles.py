@@ -18,7 +18,7 @@ router = APIRouter(prefix="/api/v1", tags=["vehicles"])
 def vehicles(
     request: Request, session: SessionDep,
     limit: Annotated[int, Query(ge=1, le=10_000)] = 1000,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0,  # bounded: a larger one overflows SQLite's INTEGER (500)
 ) -> dict[str, Any]:
     ingest = getattr(request.app.state, "ingest", None)
     online = ingest.liveliness.online() if ingest is not None else set()

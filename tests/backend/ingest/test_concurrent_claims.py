@@ -20,7 +20,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from backend.ingest.sink import BatchResult, IngestSink
 from backend.storage.models import FrameLedgerEntry, Vehicle, VehicleBoot
 
-from backend.ingest.sharding import sqlite_writers_take_turns
+from backend.storage.db import sqlite_writers_take_turns
 from backend.pipeline.calibrations import Calibrations
 from backend.pipeline.estimators import production_specs
 from backend.storage import migrate
@@ -109,12 +109,8 @@ def test_concurrent_claims_of_the_same_frames_count_each_frame_once(two_sinks) -
         assert sorted(seen) == [FRAMES] * len(VEHICLES)  # one boot row per vehicle, each frame once
 
 
-OPPOSITE_ORDERS_DEADLOCK = pytest.mark.xfail(strict=False, reason="known: the sink locks a batch's vehicles in arrival order, so two workers holding "
-                   "the same vehicles in opposite orders can deadlock on PostgreSQL, and the losing vehicle's frames are "
-                   "counted as failed instead of retried (a fix belongs in backend/ingest/sink.py: sorted order + retry)")
-
-
-@pytest.mark.parametrize("url_fixture", ["sqlite_url", pytest.param("postgres_url", marks=[pytest.mark.postgres, OPPOSITE_ORDERS_DEADLOCK])])
+# The sink locks a batch's vehicles in sorted order, so opposite arrival orders cannot deadlock.
+@pytest.mark.parametrize("url_fixture", ["sqlite_url", pytest.param("postgres_url", marks=pytest.mark.postgres)])
 def test_opposite_vehicle_orders_lose_nothing(url_fixture: str, request: pytest.FixtureRequest) -> None:
     url = request.getfixturevalue(url_fixture)
     migrate.upgrade(url)

@@ -1,10 +1,12 @@
 import datetime as dt
 
 import pytest
+from sqlalchemy import select
 
 from backend.storage import migrate
 from backend.storage.db import make_engine, session_factory, transaction
 from backend.storage.ledger import Claim, FrameRef, claim_frames, compact
+from backend.storage.models import FrameLedgerRange
 from backend.storage.vehicles_store import vehicle_pk
 
 T0 = dt.datetime(2026, 11, 2, 6, 0, tzinfo=dt.UTC)
@@ -65,3 +67,21 @@ def test_compaction_keeps_duplicates_detectable(factory) -> None:
         outcome = claim_frames(session, pk, [ref(2), ref(8, b"x"), ref(5), ref(9)], T0 + dt.timedelta(days=41))
     # Old frames are still duplicates (content no longer comparable); the gap frames are new.
     assert outcome == [Claim.DUPLICATE, Claim.DUPLICATE, Claim.ACCEPTED, Claim.ACCEPTED]
+
+
+def test_chunked_compaction_merges_ranges(factory) -> None:
+    with transaction(factory) as session:
+        pk = vehicle_pk(session, "chiltern", "168005", "mbv1", T0)
+        claim_frames(session, pk, [ref(s) for s in range(7)], T0)
+    folded = []
+    while True:
+        with transaction(factory) as session:
+            folded.append(compact(session, T0 + dt.timedelta(days=40), limit=2))
+        if folded[-1] == 0:
+            break
+    assert folded == [2, 2, 2, 1, 0]
+    with factory() as session:
+        rows = session.execute(select(FrameLedgerRange.boot_id, FrameLedgerRange.seq_first, FrameLedgerRange.seq_last)).all()
+    assert [tuple(r) for r in rows] == [("boot-1", 0, 6)]  # one row per run, not one per chunk
+    with transaction(factory) as session:
+        assert claim_frames(session, pk, [ref(6), ref(7)], T0 + dt.timedelta(days=41)) == [Claim.DUPLICATE, Claim.ACCEPTED]

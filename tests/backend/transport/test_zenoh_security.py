@@ -211,8 +211,8 @@ def test_vehicle_publishing_under_another_vehicles_key_is_refused(secured: Secur
             spoofer.publish(frame_key(FLEET, OTHER), encode_frame(frame(seq, OTHER)))
         for seq in range(4):
             honest.publish(frame_key(FLEET, HONEST), encode_frame(frame(seq, HONEST)))
-        assert wait_for(lambda: secured.stored() == {HONEST: 4, OTHER: 3}, 5.0), secured.stored()
-        assert wait_for(lambda: (FLEET, OTHER) in secured.service.liveliness.online(), 5.0)
+        assert wait_for(lambda: secured.stored() == {HONEST: 4, OTHER: 3}, STORED_S), secured.stored()
+        assert wait_for(lambda: (FLEET, OTHER) in secured.service.liveliness.online(), STORED_S)
         time.sleep(0.2)  # a last look for anything in flight
         assert secured.stored() == {HONEST: 4, OTHER: 3}
         assert ("spoofed", "0") not in secured.ledger() and len(secured.ledger()) == 7
