@@ -16,9 +16,13 @@ $(STAMP): pyproject.toml requirements.lock
 	touch $(STAMP)
 
 # The demo: API + web map + Zenoh ingest on SQLite (./adhesion.db), the demo network, 8 simulated vehicles.
+# Once the live demo is up, 90 days of history for the seasonal map are written in the background
+# (niced; docs/backfill.md; raw per-second rows only for the last week, to keep the file small).
+# Days already there are skipped, so a second `make demo` adds only what is missing.
 demo: $(STAMP)
 	$(BIN)/adhesion db upgrade
 	$(BIN)/adhesion network import backend/data/demo_network.geojson
+	(sleep 90; ADHESION_RAW_RETENTION_DAYS=7 nice -n 10 $(BIN)/adhesion fleet --vehicles 8 --backfill 90 > demo-backfill.log 2>&1) &
 	$(BIN)/adhesion serve --demo-fleet 8
 
 # The whole test suite, against SQLite and the local PostgreSQL server.
