@@ -2,6 +2,7 @@
 // profile, as Plotly charts, with links to the export of what is shown.
 import { addDays, escapeHtml, localHour, localTime, milesChains, mu, plotTime } from "./format.js";
 import { BANDS } from "./palette.js";
+import { loadPlotly } from "./preview.js";
 
 const API = "/api/v1";
 const $ = (id) => document.getElementById(id);
@@ -77,6 +78,7 @@ export async function openDrill({ state, app, segmentId }) {
     if (seq === requestSeq) $("drill-summary").textContent = `could not load the history: ${error.message}`;
     return;
   }
+  await loadPlotly(); // a search can open the panel before the map's Plotly figure is up
   if (seq !== requestSeq) return;
   const zone = app.zone;
   const passes = body.passes;

@@ -4,6 +4,7 @@
 import { addDays, escapeHtml, localTime, localToday, milesChains, mu, parseSearch } from "./format.js";
 import { BANDS, GEL_SITE, MILEPOST, NO_DATA, VEHICLE, categoriesOf, shareOf } from "./palette.js";
 import { openDrill, closeDrill } from "./drilldown.js";
+import { drawPreview, loadPlotly } from "./preview.js";
 
 const API = "/api/v1";
 const $ = (id) => document.getElementById(id);
@@ -12,6 +13,7 @@ const BAND_LABEL = Object.fromEntries(BANDS.map((b) => [b.key, b.label]));
 const MILEPOST_SPAN_DEG = 1.2;
 const MILEPOST_TEXT_SPAN_DEG = 0.35;
 const LINE_LABEL_SPAN_DEG = 1.6;
+const MARGIN = { l: 48, r: 8, t: 8, b: 28 }; // of the Plotly figure (px), and of the first paint
 
 const state = {
   view: "daily", date: null, hour: null, from: null, to: null, preset: null, by: "share",
@@ -246,7 +248,7 @@ function layout() {
   const container = $("map");
   const lat0 = app.net && app.net.y.length ? app.net.y[0][0] : 52.5;
   return {
-    height: container.clientHeight, margin: { l: 48, r: 8, t: 8, b: 28 },
+    height: container.clientHeight, margin: MARGIN,
     xaxis: { showgrid: false, zeroline: false, ticksuffix: "°", tickfont: { size: 10, color: "#777" }, constrain: "range" },
     yaxis: {
       showgrid: false, zeroline: false, ticksuffix: "°", tickfont: { size: 10, color: "#777" }, constrain: "range",
@@ -553,9 +555,31 @@ function readUrl() {
   if (/^[A-Za-z0-9_.-]{1,32}$/.test(q.get("line") || "")) state.line = q.get("line");
 }
 
+/** Every segment in its colour on a canvas while plotly.js loads (preview.js). */
+function paintPreview() {
+  const categories = [NO_DATA, ...categoriesOf(state.view, state.by)];
+  const position = new Map(categories.map((c, k) => [c.key, k]));
+  const net = app.net;
+  const canvas = drawPreview($("map"), net, categories, (i) => {
+    if (state.line && net.line[i] !== state.line) return -1;
+    return position.get(categoryOf(app.values.get(net.ids[i]))) ?? 0;
+  }, MARGIN);
+  $("status").textContent = "loading the interactive map (hover, zoom, click)…";
+  return canvas;
+}
+
+/** Resolves once the browser has put a frame with the canvas on screen (the next frame has begun). */
+function painted() {
+  return new Promise((resolve) => requestAnimationFrame(() => requestAnimationFrame(() => {
+    window.adhesionMap.firstPaintMs = performance.now(); // ms since navigation started
+    document.documentElement.dataset.firstPaint = "true";
+    resolve();
+  })));
+}
+
 async function start() {
-  // startedMs: when this module starts, i.e. once plotly.js (parsed first) has been evaluated.
-  window.adhesionMap = { state, app, openSegment, search, startedMs: performance.now(), firstRenderMs: null, timings: [] };
+  // startedMs: when this module starts; plotly.js is loaded only after the first paint.
+  window.adhesionMap = { state, app, openSegment, search, startedMs: performance.now(), firstPaintMs: null, firstRenderMs: null, timings: [] };
   readUrl();
   // The day comes from the server's operator time zone (the summary says which day is today).
   // The first requests were started by prefetch.js, before plotly.js was parsed.
@@ -598,7 +622,16 @@ async function start() {
     if (state.view !== "live") app.cache.set(viewUrl(), body);
   }
   $("map-export").href = exportUrl();
+  const preview = paintPreview();
+  await painted(); // on screen before plotly.js holds the main thread for a second or more
+  try {
+    await loadPlotly();
+  } catch (error) {
+    $("status").textContent = error.message;
+    return;
+  }
   await render();
+  preview.remove(); // the Plotly figure (hover, zoom, click) is drawn over the same place
   setStatus();
   if (state.line) zoomTo(app.net.lines.get(state.line));
   connectLive();

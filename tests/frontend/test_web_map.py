@@ -28,6 +28,7 @@ BAND_COLOURS = {"excellent": "#364B9A", "good": "#6EA6CD", "moderate": "#FDB366"
                 "very_poor": "#DD3D2D", "extreme": "#A50026"}
 STATUS_COLOURS = {"good": "#4A7BB7", "expected": "#FDB366", "reportable": "#A50026"}
 NO_DATA_COLOUR = "#8C8C8C"
+PLOT_BACKGROUND = "#F4F5F2"
 LOCAL_HOSTS = {"127.0.0.1", "localhost", "[::1]", "::1"}
 
 DRAWN_SEGMENTS_JS = """() => {
@@ -37,6 +38,20 @@ DRAWN_SEGMENTS_JS = """() => {
     for (const id of t.customdata) if (id) out[id] = {category: t.meta.category, color: t.line.color, dash: t.line.dash};
   }
   return out;
+}"""
+
+
+PREVIEW_COLOURS_JS = """() => {
+  const canvas = document.querySelector('canvas.map-preview');
+  if (!canvas) return null;
+  const data = canvas.getContext('2d').getImageData(0, 0, canvas.width, canvas.height).data;
+  const seen = {};
+  for (let k = 0; k < data.length; k += 4) {
+    if (data[k + 3] !== 255) continue;  // fully covered pixels only: no anti-aliased blends
+    const hex = '#' + [data[k], data[k + 1], data[k + 2]].map((v) => v.toString(16).padStart(2, '0')).join('').toUpperCase();
+    seen[hex] = (seen[hex] || 0) + 1;
+  }
+  return seen;
 }"""
 
 
@@ -83,6 +98,28 @@ def wait_for_view(page: Any, view: str, renders_before: int) -> None:
 
 def renders(page: Any) -> int:
     return int(page.evaluate("Number(document.documentElement.dataset.renders || 0)"))
+
+
+def test_first_paint_shows_the_bands_before_plotly_js_is_ready(page: Any, server: str, map_db: map_data.MapData) -> None:
+    """With plotly.js held back, the canvas preview alone shows the day's bands; then the figure replaces it."""
+    held: list[Any] = []
+    page.route("**/static/plotly.min.js", lambda route: held.append(route))  # not answered yet: no plotly.js
+    page.goto(f"{server}/?view=daily&date={map_db.day}")
+    page.wait_for_selector("html[data-first-paint='true']", state="attached")
+    colours = page.evaluate(PREVIEW_COLOURS_JS)
+    assert colours is not None, "no preview canvas"
+    for band in {known.band for known in map_db.known}:
+        assert colours.get(BAND_COLOURS[band], 0) > 0, f"{band} ({BAND_COLOURS[band]}) not on the preview"
+    colours.pop(PLOT_BACKGROUND, None)
+    palette = set(BAND_COLOURS.values()) | {NO_DATA_COLOUR}
+    commonest = sorted(colours, key=colours.get, reverse=True)[:3]  # the rest: blends at edges and crossings
+    assert set(commonest) <= palette, f"the preview's commonest colours {commonest} are not the palette's"
+    assert page.evaluate("document.documentElement.dataset.rendered") is None  # Plotly has not drawn
+    for route in held:
+        route.continue_()
+    page.wait_for_selector("html[data-rendered='true']", state="attached")
+    assert page.evaluate("document.querySelector('canvas.map-preview')") is None
+    assert page.evaluate("window.adhesionMap.firstPaintMs < window.adhesionMap.firstRenderMs")
 
 
 def test_first_render_draws_known_bands_and_no_data(page: Any, server: str, map_db: map_data.MapData) -> None:
