@@ -26,21 +26,21 @@ from dataclasses import dataclass, field
 from zoneinfo import ZoneInfo
 
 from sqlalchemy import exc as sa_exc
-from sqlalchemy import func, update
+from sqlalchemy import func, select, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session, sessionmaker
 
-from backend.codec import Frame, Rejection, frame_digest
+from backend.codec import Frame, Rejection, RejectReason, frame_digest
 from backend.network.matching import MapMatcher
 from backend.pipeline.calibrations import Calibrations
 from backend.pipeline.passes import PassBuilder
 from backend.pipeline.sensor_health import FleetHealthReference, VehicleHealthTracker
 from backend.pipeline.vehicle_stream import EstimateRecord, VehicleStream
 from backend.storage.estimates_store import store_estimates, store_pass
-from backend.storage.ledger import Claim, FrameRef, claim_frames
+from backend.storage.ledger import REJECTED_DIGEST, Claim, FrameRef, claim_frames
 from backend.storage.models import Vehicle, VehicleBoot, VehicleRejection
 from backend.storage.segment_index import SegmentIndex
-from backend.storage.vehicles_store import frames_missing_of, load_health, vehicle_pk
+from backend.storage.vehicles_store import frames_missing_of, load_health, refresh_frames_missing, vehicle_pk
 from estimator.estimation.vehicle import EstimatorSpec, VehicleEstimators
 from estimator.vehicles import VEHICLE_CLASSES
 
@@ -49,6 +49,11 @@ log = logging.getLogger(__name__)
 
 UNKNOWN_CLASS = "unknown"  # a vehicle known only from rejected frames
 # SQLite reports a busy or unreachable file and a bad statement with the same exception class.
+# Reasons checked after the identity (bad_id, key_mismatch: codec.RejectReason's order): such a
+# frame's boot and seq are its vehicle's own, so the seq is accounted as rejected, not missing.
+_IDENTIFIED_REASONS = frozenset(list(RejectReason)[list(RejectReason).index(RejectReason.KEY_MISMATCH) + 1:])
+_SEQ_MAX = 2**63 - 1
+
 _SQLITE_TRANSIENT = ("database is locked", "database table is locked", "database is busy", "disk i/o error",
                      "unable to open database file")
 
@@ -114,6 +119,12 @@ class _VehicleState:
     last_seq: dict[str, int] = field(default_factory=dict)  # per boot: the last seq this worker accepted
 
 
+@dataclass
+class _VehicleRejections:
+    reasons: Counter[str] = field(default_factory=Counter)
+    seqs: list[tuple[str, int]] = field(default_factory=list)  # (boot, seq) of those with a trustworthy identity
+
+
 class IngestSink:
     """Stores what frames produce; one instance per ingest process."""
 
@@ -154,27 +165,11 @@ class IngestSink:
             with self._sessions() as session, session.begin():
                 # Sorted: every worker locks vehicle rows in the same order (no deadlock between them).
                 for key in sorted(by_vehicle.keys() | rejected.keys()):
-                    if key in rejected:
-                        self._store_rejections(session, key, rejected[key], now)
                     vehicle_frames = by_vehicle.get(key)
-                    if not vehicle_frames:
-                        continue
-                    # One vehicle's failure (a frame its estimators cannot digest) rolls back that
-                    # vehicle's part only; the others in the batch are stored.
-                    part = BatchResult()
-                    try:
-                        with session.begin_nested():
-                            self._process_vehicle(session, key, vehicle_frames, part, now)
-                        result.add(part)
-                    except Exception as error:
-                        if transient_database_error(error):
-                            raise  # the transaction is lost or a deadlock victim: the caller retries the batch
-                        log.exception("frames of %s/%s could not be processed; counted as failed", *key,
-                                      extra={"event": "vehicle_frames_failed", "fleet": key[0], "vehicle_id": key[1],
-                                             "frames": len(vehicle_frames),
-                                             "seq_first": vehicle_frames[0].seq, "seq_last": vehicle_frames[-1].seq})
-                        self._vehicles.pop(key, None)  # its estimator state ran ahead of the database
-                        result.failed[key] = len(vehicle_frames)
+                    if vehicle_frames:
+                        self._store_vehicle_frames(session, key, vehicle_frames, result, now)
+                    if key in rejected:  # after the frames: their boots say which rejected seqs are plausible
+                        self._store_rejections(session, key, rejected[key], now)
         except Exception:
             # The transaction is gone: no in-memory state may stay ahead of it (cached keys of rows
             # that were never committed, estimator windows that saw frames the ledger does not have).
@@ -182,6 +177,25 @@ class IngestSink:
                 self._vehicles.pop(key, None)
             raise
         return result
+
+    def _store_vehicle_frames(self, session: Session, key: tuple[str, str], vehicle_frames: list[Frame], result: BatchResult,
+                              now: dt.datetime) -> None:
+        # One vehicle's failure (a frame its estimators cannot digest) rolls back that
+        # vehicle's part only; the others in the batch are stored.
+        part = BatchResult()
+        try:
+            with session.begin_nested():
+                self._process_vehicle(session, key, vehicle_frames, part, now)
+            result.add(part)
+        except Exception as error:
+            if transient_database_error(error):
+                raise  # the transaction is lost or a deadlock victim: the caller retries the batch
+            log.exception("frames of %s/%s could not be processed; counted as failed", *key,
+                          extra={"event": "vehicle_frames_failed", "fleet": key[0], "vehicle_id": key[1],
+                                 "frames": len(vehicle_frames),
+                                 "seq_first": vehicle_frames[0].seq, "seq_last": vehicle_frames[-1].seq})
+            self._vehicles.pop(key, None)  # its estimator state ran ahead of the database
+            result.failed[key] = len(vehicle_frames)
 
     def flush(self, vehicle: tuple[str, str] | None = None) -> int:
         """End open passes (all vehicles, or one that went offline) and store them."""
@@ -228,7 +242,8 @@ class IngestSink:
         state = self._state(session, frames[0], now)
         refs = [FrameRef(f.boot_id, f.seq, f.t0_ns, frame_digest(f)) for f in frames]
         claims = claim_frames(session, state.pk, refs, now)
-        accepted = [f for f, c in zip(frames, claims) if c is Claim.ACCEPTED]
+        accepted = [f for f, c in zip(frames, claims) if c in (Claim.ACCEPTED, Claim.RECLAIMED)]
+        new_seqs = [f for f, c in zip(frames, claims) if c is Claim.ACCEPTED]  # a reclaimed seq was counted when rejected
         duplicate = sum(c is Claim.DUPLICATE for c in claims)
         conflict = sum(c is Claim.CONFLICT for c in claims)
         records: list[EstimateRecord] = []
@@ -251,7 +266,7 @@ class IngestSink:
                 result.passes += store_pass(session, state.pk, p, self._zone, self._threshold, estimates_stored=True) is not None
         result.estimates += sum(math.isfinite(r.mu) for r in records)
         result.records.extend(records)
-        for boot_id, seqs in _max_seq_by_boot(accepted).items():
+        for boot_id, seqs in _max_seq_by_boot(new_seqs).items():
             _note_boot(session, state.pk, boot_id, seqs, now)
         last = max(accepted, key=lambda f: f.t_end_ns) if accepted else None
         values: dict = {
@@ -283,26 +298,65 @@ class IngestSink:
         result.conflict += conflict
 
     @staticmethod
-    def _rejections_by_vehicle(rejections: Sequence[Rejection], result: BatchResult) -> dict[tuple[str, str], Counter[str]]:
-        """Counts every rejection in ``result``; returns those that name a vehicle, per vehicle and reason."""
-        per_vehicle: dict[tuple[str, str], Counter[str]] = defaultdict(Counter)
+    @staticmethod
+    def _rejections_by_vehicle(rejections: Sequence[Rejection], result: BatchResult) -> dict[tuple[str, str], _VehicleRejections]:
+        """Counts every rejection in ``result``; returns those that name a vehicle, per vehicle."""
+        per_vehicle: dict[tuple[str, str], _VehicleRejections] = defaultdict(_VehicleRejections)
         for rejection in rejections:
             result.rejected[rejection.reason.value] += 1
             if rejection.fleet and rejection.vehicle_id:
-                per_vehicle[(rejection.fleet, rejection.vehicle_id)][rejection.reason.value] += 1
+                mine = per_vehicle[(rejection.fleet, rejection.vehicle_id)]
+                mine.reasons[rejection.reason.value] += 1
+                if (rejection.reason in _IDENTIFIED_REASONS and isinstance(rejection.boot_id, str) and isinstance(rejection.seq, int)
+                        and 0 <= rejection.seq <= _SEQ_MAX):
+                    mine.seqs.append((rejection.boot_id, rejection.seq))
         return per_vehicle
 
-    def _store_rejections(self, session: Session, key: tuple[str, str], reasons: Counter[str], now: dt.datetime) -> None:
+    def _store_rejections(self, session: Session, key: tuple[str, str], rejected: _VehicleRejections, now: dt.datetime) -> None:
         fleet, vehicle_id = key
+        reasons = rejected.reasons
         state = self._vehicles.get(key)
         pk = state.pk if state else vehicle_pk(session, fleet, vehicle_id, UNKNOWN_CLASS, now)
         session.execute(update(Vehicle).where(Vehicle.id == pk).values(frames_rejected=Vehicle.frames_rejected + sum(reasons.values())))
+        plausible = _plausible_seqs(session, pk, rejected.seqs)
+        if plausible:
+            # The seq is accounted for (rejected), so its boot's gap accounting must not count it
+            # missing: a ledger entry marks it, and the boot has seen it. A later valid copy takes
+            # the entry over (ledger.Claim.RECLAIMED) and is stored; a frame already stored wins.
+            refs = [FrameRef(boot_id, seq, 0, REJECTED_DIGEST) for boot_id, seq in plausible]
+            claims = claim_frames(session, pk, refs, now)
+            seen: dict[str, list[int]] = defaultdict(list)
+            for (boot_id, seq), claim in zip(plausible, claims):
+                if claim is Claim.ACCEPTED:
+                    seen[boot_id].append(seq)
+            for boot_id, seqs in sorted(seen.items()):
+                _note_boot(session, pk, boot_id, (max(seqs), len(seqs)), now)
+            if seen:
+                refresh_frames_missing(session, pk)
         insert = postgresql.insert if session.get_bind().dialect.name == "postgresql" else sqlite.insert
         for reason, count in sorted(reasons.items()):
             statement = insert(VehicleRejection).values(vehicle_pk=pk, reason=reason, count=count)
             session.execute(statement.on_conflict_do_update(
                 index_elements=["vehicle_pk", "reason"], set_={"count": VehicleRejection.count + statement.excluded.count}
             ))
+
+
+def _plausible_seqs(session: Session, pk: int, seqs: Sequence[tuple[str, int]]) -> list[tuple[str, int]]:
+    """The rejected (boot, seq) that lie within a known boot's run, or extend it by one at a time.
+
+    A rejected frame's seq may be as damaged as its content: one far beyond its boot would open
+    a gap of frames never sent. Within the run it fills a gap (or duplicates a frame stored); the
+    next seq after the run is the frame that came next.
+    """
+    boots = sorted({boot_id for boot_id, _ in seqs})
+    top = dict(session.execute(select(VehicleBoot.boot_id, VehicleBoot.max_seq)
+                               .where(VehicleBoot.vehicle_pk == pk, VehicleBoot.boot_id.in_(boots))).all())
+    out = []
+    for boot_id, seq in sorted(set(seqs)):
+        if boot_id in top and seq <= top[boot_id] + 1:
+            out.append((boot_id, seq))
+            top[boot_id] = max(top[boot_id], seq)
+    return out
 
 
 def _greatest(session: Session, statement):  # type: ignore[no-untyped-def]

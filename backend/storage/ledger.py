@@ -27,8 +27,14 @@ from backend.storage.models import FrameLedgerEntry, FrameLedgerRange
 
 class Claim(enum.StrEnum):
     ACCEPTED = "accepted"  # first copy: process it
+    RECLAIMED = "reclaimed"  # process it: the first copy was rejected (its seq is already counted as seen)
     DUPLICATE = "duplicate"  # seen before with the same content
     CONFLICT = "conflict"  # seen before with different content: the first copy wins
+
+
+# The entry of a seq whose first copy was rejected for its content (a real digest is never all
+# zeros): the seq is accounted for (rejected, not missing), and a valid copy still takes it over.
+REJECTED_DIGEST = bytes(16)
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,16 +92,40 @@ def claim_frames(session: Session, vehicle_pk: int, frames: Sequence[FrameRef], 
         )
         claimed -= compacted
     stored = _stored_digests(session, vehicle_pk, [r for r in unique if (r.boot_id, r.seq) not in claimed and (r.boot_id, r.seq) not in compacted])
+    reclaimed = _reclaim(session, vehicle_pk, [r for r in unique if stored.get((r.boot_id, r.seq)) == REJECTED_DIGEST
+                                               and r.digest != REJECTED_DIGEST])
     outcomes = []
     for index, ref in enumerate(frames):
         key = (ref.boot_id, ref.seq)
         if first_index[key] == index and key in claimed:
             outcomes.append(Claim.ACCEPTED)
             continue
+        if first_index[key] == index and key in reclaimed:
+            outcomes.append(Claim.RECLAIMED)
+            continue
+        if key in reclaimed:
+            outcomes.append(Claim.DUPLICATE if ref.digest == frames[first_index[key]].digest else Claim.CONFLICT)
+            continue
         original = frames[first_index[key]].digest if key in claimed else stored.get(key)
         # Past the per-frame retention only the range is known: content cannot be compared.
         outcomes.append(Claim.DUPLICATE if original in (None, ref.digest) else Claim.CONFLICT)
     return outcomes
+
+
+def _reclaim(session: Session, vehicle_pk: int, refs: Sequence[FrameRef]) -> set[tuple[str, int]]:
+    """Valid copies of seqs whose first copy was rejected: each entry is taken over once (the
+    ``WHERE`` on the mark decides between two workers, as the insert does for new frames)."""
+    won = set()
+    for ref in refs:
+        result = session.execute(
+            update(FrameLedgerEntry)
+            .where(FrameLedgerEntry.vehicle_pk == vehicle_pk, FrameLedgerEntry.boot_id == ref.boot_id,
+                   FrameLedgerEntry.seq == ref.seq, FrameLedgerEntry.digest == REJECTED_DIGEST)
+            .values(digest=ref.digest, t0_ns=ref.t0_ns)
+        )
+        if result.rowcount:
+            won.add((ref.boot_id, ref.seq))
+    return won
 
 
 def _stored_digests(session: Session, vehicle_pk: int, refs: Sequence[FrameRef]) -> dict[tuple[str, int], bytes]:
