@@ -49,7 +49,7 @@ def measure(url: str, days: int, repeats: int) -> tuple[dict[str, list[float]], 
     """Wall and CPU milliseconds of each request, per endpoint. CPU is this process's (every
     thread: the app and, on SQLite, the database; not the PostgreSQL server's): on a loaded
     machine wall time is mostly waiting for a core, CPU time is not."""
-    settings = Settings(database_url=url)
+    settings = Settings(database_url=url, rate_limit_per_minute=0)  # a benchmark client, not an abusive one
     last = dt.datetime.now(settings.zone).date() - dt.timedelta(days=1)
     first = last - dt.timedelta(days=days - 1)
     dates = [first + dt.timedelta(days=k) for k in range(days)]
