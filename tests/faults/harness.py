@@ -21,7 +21,6 @@ import json
 import os
 import signal
 import socket
-import subprocess
 import threading
 import time
 import urllib.error
@@ -44,8 +43,8 @@ from backend.storage.db import make_engine, session_factory, transaction
 from backend.storage.models import FrameLedgerEntry, Vehicle, VehicleBoot
 from backend.transport.zenoh_transport import ZenohTransport
 
-from ..backend.cli.runner import ADHESION
 from ..backend.ports import free_port
+from ..processes import Child, zenoh_env
 
 FLEET = "faults"
 ZONE = ZoneInfo("Europe/London")
@@ -69,49 +68,6 @@ def prepare_database(url: str) -> None:
         engine.dispose()
 
 
-class Child:
-    """A child ``adhesion`` process whose output is collected as it comes."""
-
-    def __init__(self, args: Sequence[str], env: dict[str, str], cwd: Path) -> None:
-        self.args = list(args)
-        self.popen = subprocess.Popen([str(ADHESION), *args], cwd=cwd, env=env, stdout=subprocess.PIPE,
-                                      stderr=subprocess.STDOUT, text=True)
-        self.lines: list[str] = []
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        assert self.popen.stdout is not None
-        for line in self.popen.stdout:
-            self.lines.append(line.rstrip("\n"))
-
-    def output(self) -> str:
-        return "\n".join(self.lines)
-
-    def count(self, fragment: str) -> int:
-        return sum(fragment in line for line in list(self.lines))
-
-    def wait_for_line(self, fragment: str, timeout_s: float = 90.0) -> None:
-        deadline = time.monotonic() + timeout_s
-        while not any(fragment in line for line in list(self.lines)):
-            assert self.popen.poll() is None, f"{self.args} exited with {self.popen.returncode}:\n{self.output()}"
-            assert time.monotonic() < deadline, f"no {fragment!r} within {timeout_s:.0f} s:\n{self.output()}"
-            time.sleep(0.05)
-
-    def stop(self, sig: int = signal.SIGTERM, timeout_s: float = 60.0) -> int:
-        if self.popen.poll() is None:
-            self.popen.send_signal(sig)
-        try:
-            code = self.popen.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            self.popen.kill()
-            code = self.popen.wait(10)
-        self._reader.join(5)
-        if self.popen.stdout is not None:
-            self.popen.stdout.close()
-        return code
-
-
 class Rig:
     """A router and an ingest worker on loopback, on one database."""
 
@@ -120,11 +76,15 @@ class Rig:
         self.cwd = cwd
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         self.status_port = free_port()
-        self.env = {k: v for k, v in os.environ.items() if not k.startswith("ADHESION_")}
-        self.env.update(ADHESION_DATABASE_URL=url, ADHESION_ZENOH_LISTEN=self.endpoint, ADHESION_ZENOH_CONNECT=self.endpoint)
+        self.env = zenoh_env(url, self.endpoint)
         self.router: Child | None = None
         self.ingest: Child | None = None
         self.retired: list[Child] = []  # processes stopped or killed on the way (their output is evidence)
+
+    def start(self) -> None:
+        """Start the router, then the ingest worker (each waited for until it says it is up)."""
+        self.start_router()
+        self.start_ingest()
 
     def start_router(self) -> None:
         self.router = Child(["router"], self.env, self.cwd)
@@ -267,6 +227,13 @@ class Fleet:
             self.transport.publish(frame_key(source.fleet, source.vehicle_id), payload)
         self.resent += len(items)
         return len(items)
+
+
+def start_fleets(*fleets: Fleet) -> None:
+    """Start publishing, a second after the fleets' sessions opened: by then the worker's subscription has reached them."""
+    time.sleep(1.0)
+    for fleet in fleets:
+        fleet.start()
 
 
 def resend_window(fleet: Fleet, start: float, end: float) -> int:

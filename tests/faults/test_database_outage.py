@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 
 from .conftest import PrivatePostgres
-from .harness import Fleet, Rig, account, record, replay_sources, wait_settled
+from .harness import Fleet, Rig, account, record, replay_sources, start_fleets, wait_settled
 
 VEHICLES = 6
 BEFORE_S = 12.0  # past the warm-up: estimates, passes and rollups are in the batches that fail
@@ -65,12 +65,10 @@ class ReadinessWatch:
 
 def run_outage(rig: Rig, runs_cache: Path, outage: Callable[[], float]) -> tuple[Fleet, dict]:  # type: ignore[type-arg]
     """Publish, run ``outage`` (returns how long it lasted) in the middle, then check nothing was lost."""
-    rig.start_router()
-    rig.start_ingest()
+    rig.start()
     fleet = Fleet(replay_sources(VEHICLES, runs_cache), rig.endpoint)
     try:
-        time.sleep(1.0)
-        fleet.start()
+        start_fleets(fleet)
         time.sleep(BEFORE_S)
         with ReadinessWatch(rig) as watch:
             lasted = outage()

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from .harness import Fleet, Rig, account, record, replay_sources, resend_window, wait_settled
+from .harness import Fleet, Rig, account, record, replay_sources, resend_window, start_fleets, wait_settled
 
 VEHICLES = 6
 BEFORE_KILL_S = 12.0  # past the estimators' warm-up: passes and rollups are being written
@@ -28,13 +28,11 @@ AFTER_S = 10.0
 @pytest.mark.slow
 def test_a_killed_worker_loses_only_its_window_and_reports_it(sqlite_rig: Rig, runs_cache: Path, tmp_path: Path) -> None:
     rig = sqlite_rig
-    rig.start_router()
-    rig.start_ingest()
+    rig.start()
     sources = replay_sources(VEHICLES, runs_cache)
     fleet = Fleet(sources, rig.endpoint)
     try:
-        time.sleep(1.0)  # the worker's subscription has reached the publisher's session
-        fleet.start()
+        start_fleets(fleet)
         time.sleep(BEFORE_KILL_S)
         killed_at = time.time()
         assert rig.stop_ingest(signal.SIGKILL) == -signal.SIGKILL

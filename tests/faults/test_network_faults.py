@@ -20,7 +20,7 @@ from sqlalchemy import func, select
 from backend.storage.db import make_engine
 from backend.storage.models import Estimate, Vehicle
 
-from .harness import FLEET, Fleet, Rig, TcpProxy, account, replay_sources, resend_window, wait_settled
+from .harness import FLEET, Fleet, Rig, TcpProxy, account, replay_sources, resend_window, start_fleets, wait_settled
 
 VEHICLES = 6
 BEFORE_S = 12.0
@@ -33,12 +33,10 @@ RECONNECT_MARGIN_S = 10.0  # a Zenoh client retries its router within this (its 
 
 def router_restart_scenario(rig: Rig, runs_cache: Path) -> dict:  # type: ignore[type-arg]
     """The router killed and started again: sessions reconnect, the gap is reported (run in test_long_faults.py)."""
-    rig.start_router()
-    rig.start_ingest()
+    rig.start()
     fleet = Fleet(replay_sources(VEHICLES, runs_cache), rig.endpoint)
     try:
-        time.sleep(1.0)
-        fleet.start()
+        start_fleets(fleet)
         time.sleep(BEFORE_S)
         killed_at = time.time()
         assert rig.stop_router(signal.SIGKILL) == -signal.SIGKILL
@@ -78,21 +76,17 @@ def router_restart_scenario(rig: Rig, runs_cache: Path) -> dict:  # type: ignore
 
 def vehicle_cut_scenario(rig: Rig, runs_cache: Path) -> dict:  # type: ignore[type-arg]
     """One vehicle's link cut for 60 s: dropped, back, its gap reported (run in test_long_faults.py)."""
-    rig.start_router()
-    rig.start_ingest()
+    rig.start()
     proxy = TcpProxy(int(rig.endpoint.rsplit(":", 1)[1]))
     proxy.restore()
     fleet = Fleet(replay_sources(VEHICLES - 1, runs_cache), rig.endpoint)
     cut_off = Fleet(replay_sources(1, runs_cache, first=VEHICLES), proxy.endpoint)  # its own link, through the proxy
     vehicle = cut_off.sources[0].vehicle_id
     try:
-        time.sleep(1.0)
-        fleet.start()
-        cut_off.start()
+        start_fleets(fleet, cut_off)
         time.sleep(BEFORE_S)
         cut_at = time.time()
         proxy.cut()
-        assert rig.ingest is not None
         offline = f"vehicle {FLEET}/{vehicle} offline"
         assert rig.ingest is not None
         rig.ingest.wait_for_line(offline, timeout_s=30)  # the router saw the link go: liveliness, then state dropped

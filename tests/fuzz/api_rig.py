@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import collections
 import datetime as dt
-import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -25,7 +24,6 @@ from dataclasses import dataclass, field
 from importlib import resources
 
 import schemathesis
-import uvicorn
 from hypothesis import HealthCheck, given, settings
 from hypothesis import seed as seed_of
 from schemathesis.checks import not_a_server_error
@@ -37,7 +35,7 @@ from backend.core.config import Settings
 from backend.network.files import read_network_file
 from backend.storage import migrate, network_store
 from backend.storage.db import make_engine, session_factory, transaction
-from tests.backend.ports import free_port
+from tests.servers import serving
 
 from .ingest_rig import run_stream
 from .valid_frames import START_NS, simulated_payloads
@@ -72,22 +70,8 @@ def running_api(url: str) -> Iterator[str]:
     fuzzed too) and no rate limit: the fuzzer sends far more than the default burst of 120.
     """
     app = create_app(Settings(database_url=url, api_auth="open", rate_limit_per_minute=0.0))
-    port = free_port()
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="on"))
-    thread = threading.Thread(target=server.run, name=f"openapi-fuzz-{port}", daemon=True)
-    thread.start()
-    deadline = time.monotonic() + STARTUP_TIMEOUT_S
-    while not server.started:
-        if not thread.is_alive() or time.monotonic() > deadline:
-            raise RuntimeError(f"the API server did not start on 127.0.0.1:{port}")
-        time.sleep(0.05)
-    try:
-        yield f"http://127.0.0.1:{port}"
-    finally:
-        server.should_exit = True
-        thread.join(timeout=15)
-        if thread.is_alive():
-            raise RuntimeError("the API server did not stop within 15 s")
+    with serving(app, name="API server", startup_timeout_s=STARTUP_TIMEOUT_S) as (base_url, _):
+        yield base_url
 
 
 @dataclass

@@ -10,9 +10,7 @@ vehicles over the in-memory transport.
 from __future__ import annotations
 
 import datetime as dt
-import os
 import signal
-import subprocess
 import threading
 import time
 from collections.abc import Iterator
@@ -34,7 +32,7 @@ from backend.transport.memory import MemoryNetwork, MemoryTransport
 from backend.transport.sharded import ShardedTransport, rendezvous_owner
 from backend.transport.zenoh_transport import ZenohTransport
 
-from ..cli.runner import ADHESION
+from ...processes import Child, zenoh_env
 from ..ports import free_port
 from ..transport.contract import wait_for
 from .test_concurrent_claims import sink_of, worker_engine
@@ -111,50 +109,14 @@ def test_two_ingest_services_share_the_vehicles_and_their_liveliness(sqlite_url:
             engine.dispose()
 
 
-class Process:
-    """A child ``adhesion`` process whose output is collected as it comes."""
-
-    def __init__(self, args: list[str], env: dict[str, str], cwd: Path) -> None:
-        self.popen = subprocess.Popen([str(ADHESION), *args], cwd=cwd, env=env, stdout=subprocess.PIPE,
-                                      stderr=subprocess.STDOUT, text=True)
-        self.lines: list[str] = []
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        assert self.popen.stdout is not None
-        for line in self.popen.stdout:
-            self.lines.append(line.rstrip("\n"))
-
-    def output(self) -> str:
-        return "\n".join(self.lines)
-
-    def wait_for_line(self, fragment: str, timeout_s: float = 60.0) -> None:
-        deadline = time.monotonic() + timeout_s
-        while not any(fragment in line for line in self.lines):
-            assert self.popen.poll() is None, f"exited with {self.popen.returncode}:\n{self.output()}"
-            assert time.monotonic() < deadline, f"no {fragment!r} within {timeout_s:.0f} s:\n{self.output()}"
-            time.sleep(0.05)
-
-    def stop(self, sig: int = signal.SIGTERM, timeout_s: float = 60.0) -> int:
-        if self.popen.poll() is None:
-            self.popen.send_signal(sig)
-        code = self.popen.wait(timeout_s)
-        self._reader.join(5)
-        if self.popen.stdout is not None:
-            self.popen.stdout.close()
-        return code
-
-
 @pytest.fixture
 def cluster(tmp_path: Path, request: pytest.FixtureRequest) -> Iterator[tuple[str, str, dict[str, str]]]:
     """``(database url, router endpoint, environment)`` with the router running."""
     url = request.getfixturevalue(request.param)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    env = {k: v for k, v in os.environ.items() if not k.startswith("ADHESION_")}
-    env.update(ADHESION_DATABASE_URL=url, ADHESION_ZENOH_LISTEN=endpoint, ADHESION_ZENOH_CONNECT=endpoint)
+    env = zenoh_env(url, endpoint)
     migrate.upgrade(url)
-    router = Process(["router"], env, tmp_path)
+    router = Child(["router"], env, tmp_path)
     try:
         router.wait_for_line("zenoh router listening")
         yield url, endpoint, env
@@ -162,11 +124,11 @@ def cluster(tmp_path: Path, request: pytest.FixtureRequest) -> Iterator[tuple[st
         router.stop()
 
 
-def spawn_worker(name: str, env: dict[str, str], cwd: Path) -> Process:
-    return Process(["ingest", "--shard-group", "g", "--worker-id", name, "--buffer-seconds", "20"], env, cwd)
+def spawn_worker(name: str, env: dict[str, str], cwd: Path) -> Child:
+    return Child(["ingest", "--shard-group", "g", "--worker-id", name, "--buffer-seconds", "20"], env, cwd)
 
 
-def ready(worker: Process, name: str) -> Process:
+def ready(worker: Child, name: str) -> Child:
     worker.wait_for_line(f"as worker {name} of shard group g")
     return worker
 
