@@ -30,9 +30,11 @@ def run_migrations_online() -> None:
         _run(connection)
         return
     engine = make_engine(context.config.get_main_option("sqlalchemy.url"))
-    with engine.connect() as connection:
-        _run(connection)
-    engine.dispose()
+    try:
+        with engine.connect() as connection:
+            _run(connection)
+    finally:
+        engine.dispose()  # also when a migration fails: no pooled connection is left for the garbage collector
 
 
 if context.is_offline_mode():

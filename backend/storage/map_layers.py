@@ -9,18 +9,16 @@ once (``network_rows``, passed through as stored JSON text) and then only the nu
 from __future__ import annotations
 
 import datetime as dt
-from dataclasses import dataclass
+from typing import NamedTuple
 
-from sqlalchemy import Text, case, cast, func, or_, select
+from sqlalchemy import Text, cast, select
 from sqlalchemy.orm import Session
 
-from backend.storage import histogram
-from backend.storage.maps_store import BASELINE_HALF_WIDTH_DAYS, BASELINE_YEARS
+from backend.storage import bulk_rows, histogram, maps_store
 from backend.storage.models import Segment, SegmentDayRollup, SegmentHourRollup
 
 
-@dataclass(frozen=True, slots=True)
-class NetworkRow:
+class NetworkRow(NamedTuple):
     segment_id: str
     line_id: str
     from_m: float
@@ -28,9 +26,10 @@ class NetworkRow:
     geometry_json: str  # the stored GeoJSON LineString, as text
 
 
-@dataclass(frozen=True, slots=True)
-class LayerRow:
-    """One observed segment in one view: the statistics the map colours and hovers."""
+class LayerRow(NamedTuple):
+    """One observed segment in one view: the statistics the map colours and hovers. Rows are
+    named tuples made from the driver's tuples (``bulk_rows.fetch_all``): a frozen dataclass per
+    row and SQLAlchemy's result rows cost as much as the query for 20 000 segments."""
 
     segment_id: str
     mu_min: float
@@ -49,7 +48,7 @@ def network_rows(session: Session) -> list[NetworkRow]:
         .where(Segment.retired.is_(False))
         .order_by(Segment.line_id, Segment.from_m)
     )
-    return [NetworkRow(*row) for row in session.execute(query)]
+    return [NetworkRow._make(row) for row in bulk_rows.fetch_all(session, query)]
 
 
 def day_rows(session: Session, day: dt.date, direction: str) -> list[LayerRow]:
@@ -57,7 +56,7 @@ def day_rows(session: Session, day: dt.date, direction: str) -> list[LayerRow]:
     query = select(r.segment_id, r.mu_min, r.mu_p10, r.mu_median, r.n_obs, r.n_passes, r.n_vehicles, r.low_hours).where(
         r.local_day == day, r.direction == direction
     )
-    return [LayerRow(*row) for row in session.execute(query)]
+    return [LayerRow._make(row) for row in bulk_rows.fetch_all(session, query)]
 
 
 def hour_rows(session: Session, day: dt.date, hour: int, direction: str, threshold: float,
@@ -79,23 +78,5 @@ def hour_rows(session: Session, day: dt.date, hour: int, direction: str, thresho
 
 def baseline_counts(session: Session, day: dt.date, direction: str, threshold: float) -> dict[str, tuple[int, int]]:
     """(days observed, days low) per segment around this date in earlier years, counted in SQL
-    over every segment at once; the same windows as ``maps_store.baselines``."""
-    windows = []
-    span = dt.timedelta(days=BASELINE_HALF_WIDTH_DAYS)
-    for years_back in range(1, BASELINE_YEARS + 1):
-        if day.year - years_back < dt.MINYEAR:
-            break  # no earlier year in the calendar (a fuzzed date like 0005-03-07 was a 500)
-        try:
-            centre = day.replace(year=day.year - years_back)
-        except ValueError:  # 29 February
-            centre = day.replace(year=day.year - years_back, day=28)
-        start = centre - span if centre - dt.date.min > span else dt.date.min
-        windows.append(SegmentDayRollup.local_day.between(start, centre + span))
-    if not windows:
-        return {}
-    query = (
-        select(SegmentDayRollup.segment_id, func.count(), func.sum(case((SegmentDayRollup.mu_p10 < threshold, 1), else_=0)))
-        .where(SegmentDayRollup.direction == direction, or_(*windows))
-        .group_by(SegmentDayRollup.segment_id)
-    )
-    return {segment_id: (int(days), int(low or 0)) for segment_id, days, low in session.execute(query)}
+    over every segment at once (``maps_store.baseline_counts``: the GeoJSON map counts the same)."""
+    return maps_store.baseline_counts(session, day, direction, threshold)

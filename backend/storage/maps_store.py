@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import datetime as dt
-from collections import defaultdict
+import json
 from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any, NamedTuple
 
 import numpy as np
-from sqlalchemy import and_, func, select
+from sqlalchemy import Text, and_, case, cast, func, or_, select
 from sqlalchemy.orm import Session
 
-from backend.storage import histogram, rollup_cumulative
+from backend.storage import bulk_rows, histogram, rollup_cumulative
 from backend.storage.models import Estimate, Pass, Segment, SegmentDayRollup, Vehicle
 
 BASELINE_YEARS = 5
@@ -18,24 +20,32 @@ BASELINE_HALF_WIDTH_DAYS = 10  # "this time of year": ±10 days around the date,
 EXPECTED_LOW_FRACTION = 0.25  # low on at least this share of those days: low is expected here
 
 
-@dataclass(frozen=True, slots=True)
-class SegmentView:
+class SegmentView(NamedTuple):
     """The columns of a segment the maps carry, read as plain columns: building 20 000 ORM
-    objects cost more than the query itself (docs/scale_out.md, national scale)."""
+    objects cost more than the query itself (docs/scale_out.md, national scale).
+
+    The geometry stays the stored GeoJSON text: parsing 20 000 of them only for the API to
+    serialise them again was a third of the national daily map's time. Map rows are named
+    tuples: a frozen dataclass's ``__init__`` (``object.__setattr__`` per field) cost another
+    100 ms for 20 000 rows.
+    """
 
     segment_id: str
     line_id: str
     from_m: float
     to_m: float
-    geometry: dict
+    geometry_json: str
+
+    @property
+    def geometry(self) -> dict[str, Any]:
+        return json.loads(self.geometry_json)
 
 
-_SEGMENT_COLUMNS = (Segment.segment_id, Segment.line_id, Segment.from_m, Segment.to_m, Segment.geometry)
+_SEGMENT_COLUMNS = (Segment.segment_id, Segment.line_id, Segment.from_m, Segment.to_m, cast(Segment.geometry, Text))
 _IN_LIST_LIMIT = 1000  # more ids than this: read every segment rather than bind a huge IN list
 
 
-@dataclass(frozen=True, slots=True)
-class DailyRow:
+class DailyRow(NamedTuple):
     segment: Segment | SegmentView
     mu_min: float
     mu_p10: float
@@ -48,59 +58,121 @@ class DailyRow:
     baseline_low_days: int
 
 
+class DayParts(NamedTuple):
+    """One day's map before it is put together: what :func:`daily` joins into rows, for callers
+    that write 20 000 rows out without building them (the GeoJSON route)."""
+
+    segments: list[tuple[str, str, float, float, str]]  # segment_id, line_id, from_m, to_m, geometry_json; map order
+    stats: dict[str, tuple[str, float, float, float, int, int, int, int]]  # segment_id, mu_min, mu_p10, mu_median, n_obs, n_passes, n_vehicles, low_hours
+    baseline: dict[str, tuple[int, int]]  # baseline_counts()
+
+
 def daily(session: Session, day: dt.date, direction: str, threshold: float) -> list[DailyRow]:
-    """Rollups of one local day, with each segment's baseline for this time of year."""
-    r = SegmentDayRollup
-    # Plain columns (no ORM objects, no histogram): 20 000 rows nationally.
-    rows = session.execute(
-        select(*_SEGMENT_COLUMNS, r.mu_min, r.mu_p10, r.mu_median, r.n_obs, r.n_passes, r.n_vehicles, r.low_hours)
-        .select_from(r).join(Segment, Segment.segment_id == r.segment_id)
-        .where(r.local_day == day, r.direction == direction)
-        .order_by(Segment.line_id, Segment.from_m)
-    ).all()
-    baseline = baselines(session, [row[0] for row in rows], day, direction, threshold)
+    """Rollups of one local day, with each segment's baseline for this time of year, in line and
+    chainage order."""
+    parts = daily_parts(session, day, direction, threshold)
     out = []
-    for row in rows:
-        segment = SegmentView(*row[:5])
-        mu_min, mu_p10, mu_median, n_obs, n_passes, n_vehicles, low_hours = row[5:]
-        days, low = baseline.get(segment.segment_id, (0, 0))
-        out.append(DailyRow(segment, mu_min, mu_p10, mu_median, n_obs, n_passes, n_vehicles,
-                            [h for h in range(24) if low_hours >> h & 1], days, low))
+    for segment in parts.segments:
+        row = parts.stats.get(segment[0])
+        if row is not None:
+            days, low = parts.baseline.get(segment[0], (0, 0))
+            out.append(DailyRow(SegmentView(*segment), row[1], row[2], row[3], row[4], row[5], row[6], list(hours_of(row[7])), days, low))
     return out
 
 
+def daily_parts(session: Session, day: dt.date, direction: str, threshold: float) -> DayParts:
+    """The segments in map order (those observed on ``day``, or every one: skip those without
+    ``stats``), the day's statistics per segment and the baselines.
+
+    Plain columns (no ORM objects, no histogram): 20 000 rows nationally. The day's rows and the
+    segments are read apart and joined by the caller: joined in SQL, the 20 000 rows had to be
+    sorted with their geometry (a sort spilled to disk); apart, the segments come in the order of
+    ``ix_segments_line_from``. Plain tuples fetched at once (``bulk_rows``): the ORM result
+    machinery doubled the fetch time, iterating a result fetches row by row, and PostgreSQL's
+    text format took as long again to parse.
+    """
+    r = SegmentDayRollup
+    stats = {row[0]: row for row in bulk_rows.fetch_all(session, (
+        select(r.segment_id, r.mu_min, r.mu_p10, r.mu_median, r.n_obs, r.n_passes, r.n_vehicles, r.low_hours)
+        .where(r.local_day == day, r.direction == direction)
+    ))}
+    if not stats:
+        return DayParts([], {}, {})
+    query = select(*_SEGMENT_COLUMNS).order_by(Segment.line_id, Segment.from_m)
+    if len(stats) <= _IN_LIST_LIMIT:
+        query = query.where(Segment.segment_id.in_(list(stats)))
+    return DayParts(bulk_rows.fetch_all(session, query), stats, baseline_counts(session, day, direction, threshold))  # type: ignore[arg-type]
+
+
+@lru_cache(maxsize=4096)
+def hours_of(low_hours: int) -> tuple[int, ...]:
+    """The local hours whose bit is set in a day row's ``low_hours`` (few distinct masks a day)."""
+    return tuple(h for h in range(24) if low_hours >> h & 1)
+
+
+def baseline_windows(day: dt.date) -> list[tuple[dt.date, dt.date]]:
+    """The first and last day of "this time of year" in each earlier year, most recent first.
+
+    ±``BASELINE_HALF_WIDTH_DAYS`` around the same date ``BASELINE_YEARS`` years back at most
+    (28 February for 29 February); only years the calendar has: a date in years 1…5 has fewer
+    windows (year 0 raised, and a fuzzed date like 0005-03-07 was a 500), and a window is cut at
+    ``dt.date.min``. Shared by :func:`baselines` and ``map_layers.baseline_counts``.
+    """
+    span = dt.timedelta(days=BASELINE_HALF_WIDTH_DAYS)
+    windows = []
+    for years_back in range(1, BASELINE_YEARS + 1):
+        year = day.year - years_back
+        if year < dt.MINYEAR:
+            break
+        try:
+            centre = day.replace(year=year)
+        except ValueError:  # 29 February
+            centre = day.replace(year=year, day=28)
+        start = centre - span if centre - dt.date.min > span else dt.date.min
+        windows.append((start, centre + span))  # year ≤ 9998: 10 days later is still in the calendar
+    return windows
+
+
 def baselines(session: Session, segment_ids: list[str], day: dt.date, direction: str, threshold: float) -> dict[str, tuple[int, int]]:
-    """(days observed, days low) per segment around this date in the previous years."""
+    """(days observed, days low) per segment of ``segment_ids`` around this date in the previous years."""
     if not segment_ids:
         return {}
     wanted = set(segment_ids)
-    span = dt.timedelta(days=BASELINE_HALF_WIDTH_DAYS)
-    out: dict[str, list[int]] = defaultdict(lambda: [0, 0])
-    for years_back in range(1, BASELINE_YEARS + 1):
-        try:
-            centre = day.replace(year=day.year - years_back)
-        except ValueError:  # 29 February
-            centre = day.replace(year=day.year - years_back, day=28)
-        # One range query per year on the local_day index: an IN list of every segment on the map
-        # would probe the primary key once per segment and read each one's whole history.
-        rows = session.execute(
-            select(SegmentDayRollup.segment_id, SegmentDayRollup.mu_p10).where(
-                SegmentDayRollup.local_day.between(centre - span, centre + span), SegmentDayRollup.direction == direction
-            )
-        )
-        for segment_id, p10 in rows:
-            if segment_id in wanted:
-                out[segment_id][0] += 1
-                out[segment_id][1] += int(p10 < threshold)
-    return {k: (v[0], v[1]) for k, v in out.items()}
+    return {k: v for k, v in baseline_counts(session, day, direction, threshold).items() if k in wanted}
 
 
-@dataclass(frozen=True, slots=True)
-class SeasonalRow:
+def baseline_counts(session: Session, day: dt.date, direction: str, threshold: float) -> dict[str, tuple[int, int]]:
+    """(days observed, days low) of every segment around this date in the previous years,
+    counted in SQL: the (direction, local_day) index gives each window as one range, and the
+    counts come back instead of every day row (5 years × 21 days × 20 000 segments nationally)."""
+    d = SegmentDayRollup
+    windows = [d.local_day.between(start, end) for start, end in baseline_windows(day)]
+    if not windows:
+        return {}
+    query = (
+        select(d.segment_id, func.count(), func.sum(case((d.mu_p10 < threshold, 1), else_=0)))
+        .where(d.direction == direction, or_(*windows))
+        .group_by(d.segment_id)
+    )
+    return {segment_id: (int(days), int(low or 0)) for segment_id, days, low in bulk_rows.fetch_all(session, query)}
+
+
+class SeasonalRow(NamedTuple):
     segment: SegmentView
     days_observed: int
     days_low: int
     mu_p10: float
+
+
+class SeasonParts(NamedTuple):
+    """A seasonal map before it is put together (for the GeoJSON route, as :class:`DayParts`):
+    the observed segments in map order, and where each one's figures are in the three lists."""
+
+    segments: list[tuple[str, str, float, float, str]]  # segment_id, line_id, from_m, to_m, geometry_json
+    index: dict[str, int]
+    days_observed: list[int]
+    days_low: list[int]
+    mu_p10: list[float]
 
 
 def seasonal(session: Session, first: dt.date, last: dt.date, direction: str, threshold: float) -> list[SeasonalRow]:
@@ -109,13 +181,18 @@ def seasonal(session: Session, first: dt.date, last: dt.date, direction: str, th
     From the running sums (``rollup_cumulative``): two rows per segment, whatever the range. When
     those were counted with another low threshold, the days low are counted from the day rows.
     """
+    return _rows(seasonal_parts(session, first, last, direction, threshold))
+
+
+def seasonal_parts(session: Session, first: dt.date, last: dt.date, direction: str, threshold: float) -> SeasonParts:
+    """:func:`seasonal`'s figures, not yet made into rows."""
     ids, days_observed, days_low, hists, thresholds = rollup_cumulative.range_sums(session, first, last, direction)
     if not ids:
-        return []
+        return SeasonParts([], {}, [], [], [])
     if thresholds != {threshold}:
         days_low = _days_low_from_days(session, ids, first, last, direction, threshold)
     p10 = rollup_cumulative.quantile_rows(hists, 0.1)
-    return _seasonal_rows(session, ids, days_observed, days_low, p10)
+    return _season_parts(session, ids, days_observed, days_low, p10)
 
 
 def seasonal_from_days(session: Session, first: dt.date, last: dt.date, direction: str, threshold: float) -> list[SeasonalRow]:
@@ -134,7 +211,7 @@ def seasonal_from_days(session: Session, first: dt.date, last: dt.date, directio
     days_observed = np.bincount(inverse, minlength=ids.size)
     days_low = np.bincount(inverse, weights=np.array([r[1] for r in rows], dtype=np.float64) < threshold, minlength=ids.size)
     p10 = np.array([histogram.quantile(h, 0.1) for h in hists])
-    return _seasonal_rows(session, ids.tolist(), days_observed, days_low.astype(np.int64), p10)
+    return _rows(_season_parts(session, ids.tolist(), days_observed, days_low.astype(np.int64), p10))
 
 
 def _days_low_from_days(session: Session, ids: list[str], first: dt.date, last: dt.date, direction: str,
@@ -147,15 +224,27 @@ def _days_low_from_days(session: Session, ids: list[str], first: dt.date, last: 
     return np.array([counted.get(i, 0) for i in ids], dtype=np.int64)
 
 
-def _seasonal_rows(session: Session, ids: list[str], days_observed: np.ndarray, days_low: np.ndarray,
-                   p10: np.ndarray) -> list[SeasonalRow]:
-    query = select(*_SEGMENT_COLUMNS)
+def _season_parts(session: Session, ids: list[str], days_observed: np.ndarray, days_low: np.ndarray,
+                  p10: np.ndarray) -> SeasonParts:
+    """The segments in Python's order of (line_id, from_m): read in the database's order of
+    ``ix_segments_line_from``, the sort is a single pass whatever the collation (ties, i.e. two
+    segments starting at the same chainage of a line, stay in the database's order). No object
+    per row but the driver's: each one is work for the garbage collector too."""
+    query = select(*_SEGMENT_COLUMNS).order_by(Segment.line_id, Segment.from_m)
     if len(ids) <= _IN_LIST_LIMIT:
         query = query.where(Segment.segment_id.in_(ids))
-    wanted = set(ids)
-    segments = {row[0]: SegmentView(*row) for row in session.execute(query) if row[0] in wanted}
-    order = sorted(range(len(ids)), key=lambda i: (segments[ids[i]].line_id, segments[ids[i]].from_m))
-    return [SeasonalRow(segments[ids[i]], int(days_observed[i]), int(days_low[i]), float(p10[i])) for i in order]
+    index = {segment_id: i for i, segment_id in enumerate(ids)}
+    segments = [row for row in bulk_rows.fetch_all(session, query) if row[0] in index]
+    segments.sort(key=lambda row: (row[1], row[2]))
+    return SeasonParts(segments, index, days_observed.tolist(), days_low.tolist(), p10.tolist())  # type: ignore[arg-type]
+
+
+def _rows(parts: SeasonParts) -> list[SeasonalRow]:
+    out = []
+    for segment in parts.segments:
+        i = parts.index[segment[0]]
+        out.append(SeasonalRow(SegmentView._make(segment), int(parts.days_observed[i]), int(parts.days_low[i]), float(parts.mu_p10[i])))
+    return out
 
 
 def _decode_all(blobs: list[bytes]) -> np.ndarray:

@@ -108,7 +108,7 @@ class VehicleBoot(Base):
     __tablename__ = "vehicle_boots"
 
     vehicle_pk: Mapped[int] = mapped_column(ForeignKey("vehicles.id", ondelete="CASCADE"), primary_key=True)
-    boot_id: Mapped[str] = mapped_column(String(64), primary_key=True)
+    boot_id: Mapped[str] = mapped_column(String(128), primary_key=True)  # wire format: 1 … 128 characters
     first_seen_at: Mapped[dt.datetime]
     max_seq: Mapped[int] = mapped_column(BigInteger)
     frames_seen: Mapped[int] = mapped_column(BigInteger, default=0, server_default="0")
@@ -124,7 +124,7 @@ class FrameLedgerEntry(Base):
     __tablename__ = "frame_ledger"
 
     vehicle_pk: Mapped[int] = mapped_column(ForeignKey("vehicles.id", ondelete="CASCADE"), primary_key=True)
-    boot_id: Mapped[str] = mapped_column(String(64), primary_key=True)
+    boot_id: Mapped[str] = mapped_column(String(128), primary_key=True)  # wire format: 1 … 128 characters
     seq: Mapped[int] = mapped_column(BigInteger, primary_key=True)
     t0_ns: Mapped[int] = mapped_column(BigInteger)
     digest: Mapped[bytes] = mapped_column(LargeBinary(16))
@@ -139,7 +139,7 @@ class FrameLedgerRange(Base):
     __tablename__ = "frame_ledger_ranges"
 
     vehicle_pk: Mapped[int] = mapped_column(ForeignKey("vehicles.id", ondelete="CASCADE"), primary_key=True)
-    boot_id: Mapped[str] = mapped_column(String(64), primary_key=True)
+    boot_id: Mapped[str] = mapped_column(String(128), primary_key=True)  # wire format: 1 … 128 characters
     seq_first: Mapped[int] = mapped_column(BigInteger, primary_key=True)
     seq_last: Mapped[int] = mapped_column(BigInteger)
 
@@ -277,6 +277,7 @@ class SegmentCumulativeRollup(Base):
 
     __table_args__ = (
         CheckConstraint("direction IN ('increasing', 'decreasing', 'both')", name="ck_rollup_cumulative_direction"),
+        Index("ix_rollup_cumulative_direction_day", "direction", "local_day"),  # a seasonal map's two ends (migration 0006)
     )
 
 

@@ -24,7 +24,7 @@ import numpy.typing as npt
 from sqlalchemy import and_, delete, func, insert, select, text
 from sqlalchemy.orm import Session
 
-from backend.storage import histogram
+from backend.storage import bulk_rows, histogram
 from backend.storage.models import Segment, SegmentCumulativeRollup, SegmentDayRollup
 
 _DTYPE = np.dtype("<u4")
@@ -80,8 +80,13 @@ def _lock(session: Session, segment_id: str, direction: str) -> None:
     changes every later row, and a new row is copied from the one before it."""
     if session.get_bind().dialect.name != "postgresql":
         return  # SQLite: one writer at a time already
+    session.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": lock_key(segment_id, direction)})
+
+
+def lock_key(segment_id: str, direction: str) -> int:
+    """The advisory lock (a signed 64-bit key) of one segment × direction's running sums."""
     digest = hashlib.blake2b(f"cumulative/{segment_id}/{direction}".encode(), digest_size=8).digest()
-    session.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": int.from_bytes(digest, "big", signed=True)})
+    return int.from_bytes(digest, "big", signed=True)
 
 
 def add_day(session: Session, segment_id: str, direction: str, day: dt.date, counts: npt.NDArray[np.integer],
@@ -180,42 +185,68 @@ def range_sums(session: Session, first: dt.date, last: dt.date, direction: str
     """Per segment observed in ``[first, last]``: (segment ids, days observed, days low, μ
     histograms (n, N_BINS)) and the set of thresholds the days low were counted with.
 
-    Per segment, the latest row at or before ``last`` and the latest before ``first``: probes of
-    the primary key (segment_id, direction, local_day), whatever the length of the range.
+    Per segment, the latest row at or before ``last`` and the latest before ``first``, whatever
+    the length of the range. On PostgreSQL the rows of exactly ``last`` and of the day before
+    ``first`` (a segment observed on those days: every segment of a busy network) come from two
+    range scans of ``ix_rollup_cumulative_direction_day``; only the other segments probe the
+    primary key (segment_id, direction, local_day) backwards (docs/scale_out.md, national scale).
     """
     if session.get_bind().dialect.name == "postgresql":
-        rows = session.execute(_LATERAL_RANGE, {"first": first, "last": last, "direction": direction}).all()
+        # JIT off for this statement: its estimated cost (the probes it seldom runs) is over
+        # jit_above_cost, and compiling took 20–30 ms, a fifth of the query.
+        jit = session.execute(text("SELECT current_setting('jit'), set_config('jit', 'off', true)")).scalar_one()
+        rows = bulk_rows.fetch_all(session, _EXACT_OR_LATERAL_RANGE, {
+            "first": first, "last": last, "before": first - dt.timedelta(days=1), "direction": direction})
+        session.execute(text("SELECT set_config('jit', :jit, true)"), {"jit": jit})
     else:
         rows = _portable_range(session, first, last, direction)
-    empty = encode(np.zeros(histogram.N_BINS))
-    days = np.array([r[1] - (r[5] or 0) for r in rows], dtype=np.int64)
+    if not rows:
+        return [], np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros((0, histogram.N_BINS), dtype=np.int64), set()
+    ids, hi_days, hi_low, hi_threshold, hi_hist, lo_days, lo_low, lo_threshold, lo_hist = zip(*rows, strict=True)
+    days = np.array(hi_days, dtype=np.int64) - np.array([d or 0 for d in lo_days], dtype=np.int64)
     keep = np.flatnonzero(days > 0)
-    rows = [rows[i] for i in keep]
-    thresholds = {r[3] for r in rows} | {r[7] for r in rows if r[7] is not None}
-    hists = decode_many([r[4] for r in rows]) - decode_many([r[8] if r[8] is not None else empty for r in rows])
-    low = np.array([r[2] - (r[6] or 0) for r in rows], dtype=np.int64)
-    return [r[0] for r in rows], days[keep], low, hists, thresholds
+    if keep.size < len(ids):  # segments with no day in the range
+        ids, hi_low, hi_threshold, hi_hist, lo_low, lo_threshold, lo_hist = (
+            [column[i] for i in keep] for column in (ids, hi_low, hi_threshold, hi_hist, lo_low, lo_threshold, lo_hist))
+    thresholds = set(hi_threshold) | {t for t in lo_threshold if t is not None}
+    hists = decode_many(hi_hist)
+    has_lo = np.array([h is not None for h in lo_hist], dtype=bool)
+    if has_lo.any():
+        hists[has_lo] -= decode_many([h for h in lo_hist if h is not None])
+    low = np.array(hi_low, dtype=np.int64) - np.array([n or 0 for n in lo_low], dtype=np.int64)
+    return list(ids), days[keep], low, hists, thresholds
 
 
-# PostgreSQL: one backward probe of the primary key per end and segment, returning the row itself
-# (the portable form below needs a max() probe and a join probe per end: twice the index reads).
-_LATERAL_RANGE = text("""
-SELECT s.segment_id, hi.days_observed, hi.days_low, hi.low_threshold, hi.mu_hist,
-       lo.days_observed, lo.days_low, lo.low_threshold, lo.mu_hist
+# PostgreSQL: the end rows dated exactly ``last`` / ``before`` (= first - 1) are read by two
+# (direction, local_day) range scans and hash-joined; a backward probe of the primary key, returning
+# the row itself, runs only where they found nothing (the ``IS NULL`` on the outer row gates it: no
+# index read otherwise). Probing every segment's two ends was 40 000 probes for a national map,
+# ≈ 0.6–0.9 s of index reads. The columns are NOT NULL: coalesce() takes a whole row from one source.
+_EXACT_OR_LATERAL_RANGE = text("""
+SELECT s.segment_id,
+       coalesce(hx.days_observed, hp.days_observed), coalesce(hx.days_low, hp.days_low),
+       coalesce(hx.low_threshold, hp.low_threshold), coalesce(hx.mu_hist, hp.mu_hist),
+       coalesce(lx.days_observed, lp.days_observed), coalesce(lx.days_low, lp.days_low),
+       coalesce(lx.low_threshold, lp.low_threshold), coalesce(lx.mu_hist, lp.mu_hist)
 FROM segments s
-CROSS JOIN LATERAL (
-    SELECT c.days_observed, c.days_low, c.low_threshold, c.mu_hist FROM rollup_segment_cumulative c
-    WHERE c.segment_id = s.segment_id AND c.direction = :direction AND c.local_day <= :last
-    ORDER BY c.local_day DESC LIMIT 1) hi
+LEFT JOIN rollup_segment_cumulative hx
+       ON hx.segment_id = s.segment_id AND hx.direction = :direction AND hx.local_day = :last
+LEFT JOIN rollup_segment_cumulative lx
+       ON lx.segment_id = s.segment_id AND lx.direction = :direction AND lx.local_day = :before
 LEFT JOIN LATERAL (
     SELECT c.days_observed, c.days_low, c.low_threshold, c.mu_hist FROM rollup_segment_cumulative c
-    WHERE c.segment_id = s.segment_id AND c.direction = :direction AND c.local_day < :first
-    ORDER BY c.local_day DESC LIMIT 1) lo ON true
+    WHERE hx.segment_id IS NULL AND c.segment_id = s.segment_id AND c.direction = :direction AND c.local_day <= :last
+    ORDER BY c.local_day DESC LIMIT 1) hp ON true
+LEFT JOIN LATERAL (
+    SELECT c.days_observed, c.days_low, c.low_threshold, c.mu_hist FROM rollup_segment_cumulative c
+    WHERE lx.segment_id IS NULL AND c.segment_id = s.segment_id AND c.direction = :direction AND c.local_day < :first
+    ORDER BY c.local_day DESC LIMIT 1) lp ON true
+WHERE hx.segment_id IS NOT NULL OR hp.days_observed IS NOT NULL
 """)
 
 
 def _portable_range(session: Session, first: dt.date, last: dt.date, direction: str) -> list:
-    """The same rows as ``_LATERAL_RANGE`` without LATERAL (SQLite)."""
+    """The same rows as ``_EXACT_OR_LATERAL_RANGE`` without LATERAL (SQLite; it runs on PostgreSQL too)."""
     c = SegmentCumulativeRollup
     hi_day = (select(func.max(c.local_day)).where(c.segment_id == Segment.segment_id, c.direction == direction, c.local_day <= last)
               .correlate(Segment).scalar_subquery())

@@ -2,7 +2,7 @@
 
     .venv/bin/python tests/bench/bench_rollups_scale.py [--segments 20000] [--days 365]
         [--directions both increasing decreasing] [--hour-segments 1000] [--hours-per-day 8]
-        [--requests 50] [--postgres-url URL] [--keep]
+        [--requests 50] [--postgres-url URL] [--keep] [--reuse DATABASE] [--no-reference]
 
 Creates a private database (``rollup_bench_<random>`` on the local server; dropped afterwards
 unless ``--keep``), migrates it to head, and bulk-loads with ``COPY``: ``segments`` segments on
@@ -18,13 +18,17 @@ rows does not load in reasonable time on a shared machine; the figure printed sa
 
 Then, timed with ``time.perf_counter`` around each call of the real store functions:
 
-- daily: ``maps_store.daily`` (the GeoJSON API's query) and ``map_layers.day_rows`` +
-  ``map_layers.baseline_counts`` (the web map's), ``requests`` random days;
-- seasonal: ``maps_store.seasonal`` over ``requests`` random 90-day ranges (and, on the 0004
-  schema, ``maps_store.seasonal_from_days``, the pre-0004 query, over 5 of them: a same-run ratio);
+- daily: ``maps_store.daily`` (the GeoJSON API's query), the GeoJSON route itself
+  (``backend.api.routes.adhesion.daily`` called directly, its body as FastAPI sends it) and
+  ``map_layers.day_rows`` + ``map_layers.baseline_counts`` (the web map's), ``requests`` random days;
+- seasonal: ``maps_store.seasonal`` and the GeoJSON route over ``requests`` random 90-day ranges
+  (and, on the 0004 schema, ``maps_store.seasonal_from_days``, the pre-0004 query, over 5 of
+  them: a same-run ratio; ``--no-reference`` skips it);
 - hourly: ``map_layers.hour_rows`` for random (day, hour) among the days with hour data.
 
-Printed: p50 / p95 / max per query, table / index / TOAST sizes, bytes per segment-day, and
+``--reuse DATABASE`` measures a database a ``--keep`` run loaded, after migrating it to head.
+Printed: a digest of the GeoJSON bodies of fixed requests (equal before and after a change:
+the same maps), p50 / p95 / max per query, table / index / TOAST sizes, bytes per segment-day, and
 ``EXPLAIN (ANALYZE, BUFFERS)`` of the statements those functions actually sent (captured with
 a SQLAlchemy ``before_cursor_execute`` hook). Also whether PostGIS is available on the server.
 """
@@ -272,13 +276,45 @@ class Capture:
     """The statements (and parameters) a block of store calls sent, for EXPLAIN."""
 
     def __init__(self, engine: Engine) -> None:
+        from backend.storage import bulk_rows
+
         self.statements: list[tuple[str, object]] = []
         self.on = False
         event.listen(engine, "before_cursor_execute", self._record)
+        fetch_all = bulk_rows.fetch_all
+
+        def recorded(session, statement, params=None):  # the maps' bulk reads go to the driver directly
+            if self.on:
+                self.statements.append(bulk_rows.driver_statement(session, statement, params))
+            return fetch_all(session, statement, params)
+        bulk_rows.fetch_all = recorded
 
     def _record(self, conn, cursor, statement, parameters, context, executemany) -> None:
         if self.on and not statement.lstrip().upper().startswith("EXPLAIN"):
             self.statements.append((statement, parameters))
+
+
+def api_body(result: object) -> bytes:
+    """The bytes FastAPI sends for a route's return value: a ``Response`` as it is; anything else
+    validated and dumped by the return annotation's adapter (FastAPI's ``dump_json`` fast path)."""
+    from typing import Any
+
+    from fastapi import Response
+    from pydantic import TypeAdapter
+
+    if isinstance(result, Response):
+        return bytes(result.body)
+    adapter = TypeAdapter(dict[str, Any])
+    return adapter.dump_json(adapter.validate_python(result))
+
+
+def fingerprint(body: bytes) -> str:
+    """A digest of the parsed JSON (key order and number spelling aside): equal before and after
+    a change of how the body is built means the client sees the same map."""
+    import hashlib
+    import json
+
+    return hashlib.sha256(json.dumps(json.loads(body), sort_keys=True).encode()).hexdigest()[:16]
 
 
 def timed(label: str, calls: list[Callable[[], object]]) -> dict[str, float]:
@@ -345,6 +381,7 @@ def main() -> None:
                         "--directions/--hour-* arguments); dropped afterwards unless --keep")
     parser.add_argument("--seasonal-requests", type=int, help="seasonal requests (default: --requests)")
     parser.add_argument("--only-daily", action="store_true", help="time the daily maps only")
+    parser.add_argument("--no-reference", action="store_true", help="skip the pre-0004 seasonal reference (summing day rows, ≈ 90 s)")
     parser.add_argument("--cluster-days", action="store_true",
                         help="with --reuse: CLUSTER the day rows by (direction, local_day) first: the generator writes them segment by segment, "
                              "the live writer day by day, and a day's 20 000 rows on 20 000 heap pages is not what production reads")
@@ -376,6 +413,7 @@ def main() -> None:
             finally:
                 raw.close()
         if args.reuse:
+            migrate.upgrade(url)  # a database kept by an older tree gets the later migrations (0006: the running sums' day index)
             with engine.connect() as connection:
                 last_day = connection.execute(text("SELECT max(local_day) FROM rollup_segment_day")).scalar()
             measure(engine, args, last_day)
@@ -428,17 +466,32 @@ def measure(engine: Engine, args: argparse.Namespace, last_day: dt.date) -> None
                 return out
             return call
         timed("daily: maps_store.daily (GeoJSON API)", [run(lambda d=d: maps_store.daily(session, d, "both", THRESHOLD)) for d in days])
+        from backend.api.routes import adhesion
+        from backend.core.config import Settings
+
+        settings = Settings(database_url=engine.url.render_as_string(hide_password=False), low_adhesion_threshold=THRESHOLD)
+        timed("daily: GeoJSON route (store + features + body)",
+              [run(lambda d=d: api_body(adhesion.daily(session, settings, date=d.isoformat(), direction=None, hour=None))) for d in days])
         timed("daily: map_layers.day_rows + baseline_counts", [run(lambda d=d: (map_layers.day_rows(session, d, "both"),
                                                                                 map_layers.baseline_counts(session, d, "both", THRESHOLD)))
                                                                for d in days])
         if args.only_daily:
             return
         timed("seasonal 90 days: maps_store.seasonal", [run(lambda r=r: maps_store.seasonal(session, r[0], r[1], "both", THRESHOLD)) for r in ranges])
-        if hasattr(maps_store, "seasonal_from_days"):  # the pre-0004 query, same database, same run
+        timed("seasonal 90 days: GeoJSON route (store + body)",
+              [run(lambda r=r: api_body(adhesion.seasonal(session, settings, start=r[0].isoformat(), stop=r[1].isoformat(), direction=None)))
+               for r in ranges])
+        if hasattr(maps_store, "seasonal_from_days") and not args.no_reference:  # the pre-0004 query, same database, same run
             timed("seasonal 90 days: summing day rows (pre-0004)",
                   [run(lambda r=r: maps_store.seasonal_from_days(session, r[0], r[1], "both", THRESHOLD)) for r in ranges[:5]])
         timed("hourly: map_layers.hour_rows (subset)", [run(lambda d=d: map_layers.hour_rows(session, d, rnd.randrange(24), "both", THRESHOLD, {}))
                                                         for d in hour_days])
+        # Same days, same ranges every run: equal digests before and after a change = same maps.
+        print(f"  GeoJSON digests: daily {days[0]} {fingerprint(api_body(adhesion.daily(session, settings, date=days[0].isoformat(), direction=None, hour=None)))}"
+              f", daily {last_day} {fingerprint(api_body(adhesion.daily(session, settings, date=last_day.isoformat(), direction=None, hour=None)))}"
+              f", seasonal {ranges[0][0]}..{ranges[0][1]} "
+              f"{fingerprint(api_body(adhesion.seasonal(session, settings, start=ranges[0][0].isoformat(), stop=ranges[0][1].isoformat(), direction=None)))}")
+        session.rollback()
         capture.on = True
         maps_store.daily(session, days[0], "both", THRESHOLD)
         daily_statements = list(capture.statements)
