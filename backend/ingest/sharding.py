@@ -11,46 +11,17 @@ import re
 import socket
 from collections.abc import Sequence
 
-from sqlalchemy import select, tuple_
 from sqlalchemy.orm import Session, sessionmaker
 
-from backend.storage.models import FrameLedgerEntry, FrameLedgerRange, Vehicle
+from backend.storage.ledger import stored_frames
 from backend.transport.base import Transport
 from backend.transport.sharded import FrameId, ShardedTransport, StoredLookup
 from estimator.estimation.vehicle import EstimatorSpec
-
-LOOKUP_CHUNK = 500  # frame ids per IN list
-
 
 def default_worker_id() -> str:
     """``<host>-<pid>``, reduced to the characters a key chunk may hold."""
     host = re.sub(r"[^A-Za-z0-9_.-]", "_", socket.gethostname())[:48] or "host"
     return f"{host}-{os.getpid()}"
-
-
-def stored_frames(session: Session, fleet: str, vehicle_id: str, ids: Sequence[FrameId]) -> set[FrameId]:
-    """Which of a vehicle's frames the ledger holds (per-frame rows or compacted ranges)."""
-    pk = session.scalar(select(Vehicle.id).where(Vehicle.fleet == fleet, Vehicle.vehicle_id == vehicle_id))
-    if pk is None or not ids:
-        return set()
-    found: set[FrameId] = set()
-    unique = sorted(set(ids))
-    for start in range(0, len(unique), LOOKUP_CHUNK):
-        chunk = unique[start:start + LOOKUP_CHUNK]
-        rows = session.execute(
-            select(FrameLedgerEntry.boot_id, FrameLedgerEntry.seq).where(
-                FrameLedgerEntry.vehicle_pk == pk, tuple_(FrameLedgerEntry.boot_id, FrameLedgerEntry.seq).in_(chunk)
-            )
-        )
-        found.update((row.boot_id, row.seq) for row in rows)
-    boots = {boot for boot, _ in unique}
-    ranges = session.execute(
-        select(FrameLedgerRange.boot_id, FrameLedgerRange.seq_first, FrameLedgerRange.seq_last).where(
-            FrameLedgerRange.vehicle_pk == pk, FrameLedgerRange.boot_id.in_(boots)
-        )
-    ).all()
-    found.update((b, s) for b, s in unique for r in ranges if r.boot_id == b and r.seq_first <= s <= r.seq_last)
-    return found
 
 
 def ledger_lookup(sessions: sessionmaker[Session]) -> StoredLookup:

@@ -1,16 +1,22 @@
 """The storage end of ingest, shared by live Zenoh ingest and ``adhesion replay --store``.
 
 Each batch is one transaction: frames are claimed in the ledger (a frame seen before is dropped
-as a duplicate, or a conflict when its content differs), the vehicle's counters move by what the
+as a duplicate, or a conflict when its content differs), the vehicles' counters move by what the
 batch did, the estimates are stored, and the passes that ended are stored with their rollups
-(and linked to their estimates). Estimator
-state lives in memory, one stream per vehicle, and only ever sees frames the ledger accepted.
+(and linked to their estimates). Estimator state lives in memory, one stream per vehicle, and
+only ever sees frames the ledger accepted.
 
-Vehicles are written in sorted key order, so that two workers holding the same vehicles (a
-hand-over) lock their rows in the same order instead of deadlocking. A failure is either
-transient (:func:`transient_database_error`: the database away or locked, a deadlock or
-serialization victim), which fails the whole batch for the caller to retry, or about the data
-(a frame the estimators cannot digest), which rolls back that vehicle's part only.
+A batch is planned, then written: the ledger claims every vehicle's frames in one statement,
+each vehicle's estimators run in memory, and then each table gets one statement for the whole
+batch (estimates, passes, rollups, boots, counters). The cost of storage is then per batch, not
+per vehicle or per pass. Vehicles are written in sorted key order, so that two workers holding
+the same vehicles (a hand-over) lock their rows in the same order instead of deadlocking.
+
+A failure is either transient (:func:`transient_database_error`: the database away or locked, a
+deadlock or serialization victim), which fails the whole batch for the caller to retry, or about
+the data. A frame the estimators cannot digest undoes that vehicle's claims only; a write that
+fails for a data reason is retried vehicle by vehicle (each in a savepoint), so only the vehicle
+at fault loses its frames, and the others keep their estimator state.
 """
 
 from __future__ import annotations
@@ -22,25 +28,27 @@ import sqlite3
 import time
 from collections import Counter, defaultdict
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from zoneinfo import ZoneInfo
 
 from sqlalchemy import exc as sa_exc
-from sqlalchemy import func, select, update
+from sqlalchemy import update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session, sessionmaker
 
 from backend.codec import Frame, Rejection, RejectReason, frame_digest
 from backend.network.matching import MapMatcher
 from backend.pipeline.calibrations import Calibrations
-from backend.pipeline.passes import PassBuilder
+from backend.pipeline.passes import Pass, PassBuilder
 from backend.pipeline.sensor_health import FleetHealthReference, VehicleHealthTracker
 from backend.pipeline.vehicle_stream import EstimateRecord, VehicleStream
-from backend.storage.estimates_store import store_estimates, store_pass
-from backend.storage.ledger import REJECTED_DIGEST, Claim, FrameRef, claim_frames
-from backend.storage.models import Vehicle, VehicleBoot, VehicleRejection
+from backend.storage.db import read_session_factory
+from backend.storage.estimates_store import estimate_rows, insert_estimate_rows, store_passes
+from backend.storage.ledger import REJECTED_DIGEST, Claim, FrameRef, claim_frames, claim_many, peek_many, peek_unknown, unclaim
+from backend.storage.models import Vehicle, VehicleRejection
 from backend.storage.segment_index import SegmentIndex
-from backend.storage.vehicles_store import frames_missing_of, load_health, refresh_frames_missing, vehicle_pk
+from backend.storage.vehicles_store import (CounterUpdate, add_counters, find_vehicle_pks, load_health, note_boots, plausible_seqs,
+                                            refresh_frames_missing, refresh_frames_missing_many, vehicle_pk)
 from estimator.estimation.vehicle import EstimatorSpec, VehicleEstimators
 from estimator.vehicles import VEHICLE_CLASSES
 
@@ -112,11 +120,31 @@ class BatchResult:
 
 @dataclass
 class _VehicleState:
-    pk: int
+    pk: int | None  # None until the vehicle's row is created (in the batch's write transaction)
     stream: VehicleStream
+    first_write: bool = True  # the state is new in this process: its first batch checks the row's class
     passes: PassBuilder = field(default_factory=PassBuilder)
     missing_reported: int = 0
     last_seq: dict[str, int] = field(default_factory=dict)  # per boot: the last seq this worker accepted
+
+
+@dataclass
+class _VehiclePlan:
+    """One vehicle's part of a batch, computed before anything of it is written."""
+
+    key: tuple[str, str]
+    state: _VehicleState
+    part: BatchResult  # added to the batch's result once written
+    frames: list[Frame]
+    refs: list[FrameRef]
+    claims: list[Claim]  # those the estimators went by (predicted, then confirmed by the claim)
+    located: list[tuple[EstimateRecord, str | None]]  # each estimate and its segment (None: in no pass)
+    ended: list[Pass]  # passes that ended in this batch
+    boots: list[tuple[str, int, int]]  # (boot_id, highest new seq, new seqs)
+    counters: CounterUpdate
+    refresh_missing: bool
+    health: dict | None
+    accepted: list[Frame]
 
 
 @dataclass
@@ -142,6 +170,7 @@ class IngestSink:
         now: Callable[[], dt.datetime] = lambda: dt.datetime.now(dt.UTC),
     ) -> None:
         self._sessions = sessions
+        self._read_sessions = read_session_factory(sessions)
         self._matcher = matcher
         self._segments = segments
         self._calibrations = calibrations
@@ -161,15 +190,15 @@ class IngestSink:
         for frame in frames:
             by_vehicle[frame.vehicle].append(frame)
         rejected = self._rejections_by_vehicle(rejections, result)
+        # Sorted: every worker locks vehicle rows in the same order (no deadlock between them).
+        keys = sorted(by_vehicle)
         try:
+            plans = self._estimate_batch({key: by_vehicle[key] for key in keys}, result)
             with self._sessions() as session, session.begin():
-                # Sorted: every worker locks vehicle rows in the same order (no deadlock between them).
-                for key in sorted(by_vehicle.keys() | rejected.keys()):
-                    vehicle_frames = by_vehicle.get(key)
-                    if vehicle_frames:
-                        self._store_vehicle_frames(session, key, vehicle_frames, result, now)
-                    if key in rejected:  # after the frames: their boots say which rejected seqs are plausible
-                        self._store_rejections(session, key, rejected[key], now)
+                plans = self._claim(session, plans, result, now)
+                self._write(session, plans, result, now)
+                for key in sorted(rejected):  # after the frames: their boots say which rejected seqs are plausible
+                    self._store_rejections(session, key, rejected[key], now)
         except Exception:
             # The transaction is gone: no in-memory state may stay ahead of it (cached keys of rows
             # that were never committed, estimator windows that saw frames the ledger does not have).
@@ -178,24 +207,196 @@ class IngestSink:
             raise
         return result
 
-    def _store_vehicle_frames(self, session: Session, key: tuple[str, str], vehicle_frames: list[Frame], result: BatchResult,
-                              now: dt.datetime) -> None:
-        # One vehicle's failure (a frame its estimators cannot digest) rolls back that
-        # vehicle's part only; the others in the batch are stored.
-        part = BatchResult()
+    def _estimate_batch(self, by_vehicle: dict[tuple[str, str], list[Frame]], result: BatchResult) -> list[_VehiclePlan]:
+        """Run each vehicle's estimators on the frames the ledger does not hold yet, before the
+        write transaction (reads only: on SQLite, other workers write meanwhile)."""
+        with self._read_sessions() as session:
+            pks = self._known_pks(session, list(by_vehicle))
+            refs = {key: [FrameRef(f.boot_id, f.seq, f.t0_ns, frame_digest(f)) for f in frames] for key, frames in by_vehicle.items()}
+            known = {key: pk for key, pk in pks.items() if pk is not None}
+            peeked = peek_many(session, {pk: refs[key] for key, pk in known.items()})
+            health = {key: load_health(session, pk) for key, pk in known.items() if key not in self._vehicles}
+        plans = []
+        for key, frames in by_vehicle.items():
+            # A vehicle the database has never seen holds no frame yet (repeats in the batch aside).
+            predicted = peeked[known[key]] if key in known else peek_unknown(refs[key])
+            state = self._vehicles.get(key) or self._new_state(frames[0], pks[key], health.get(key, {}))
+            plan = self._estimate(key, state, frames, refs[key], predicted)
+            if plan is None:  # the estimators could not digest a frame: nothing of it is claimed
+                self._vehicles.pop(key, None)
+                result.failed[key] = len(frames)
+            else:
+                plans.append(plan)
+        return plans
+
+    def _known_pks(self, session: Session, keys: list[tuple[str, str]]) -> dict[tuple[str, str], int | None]:
+        pks: dict[tuple[str, str], int | None] = {key: state.pk for key in keys if (state := self._vehicles.get(key)) is not None}
+        missing = [key for key in keys if pks.get(key) is None]
+        pks.update(find_vehicle_pks(session, missing))
+        return pks
+
+    def _claim(self, session: Session, plans: list[_VehiclePlan], result: BatchResult, now: dt.datetime) -> list[_VehiclePlan]:
+        """Create the rows of vehicles seen for the first time, claim every frame (one ledger
+        statement), and re-estimate a vehicle whose claims differ from what was predicted."""
+        kept = []
+        for plan in plans:
+            if plan.state.pk is None and not self._create_vehicle(session, plan, result, now):
+                continue
+            if plan.state.first_write:
+                # A vehicle first seen through a rejected frame was recorded with an unknown class.
+                session.execute(update(Vehicle).where(Vehicle.id == plan.state.pk, Vehicle.vehicle_class == UNKNOWN_CLASS)
+                                .values(vehicle_class=plan.frames[0].vehicle_class))
+            kept.append(plan)
+        claims = claim_many(session, {plan.state.pk: plan.refs for plan in kept}, now)
+        out = []
+        for plan in kept:
+            actual = claims[plan.state.pk]
+            if actual != plan.claims:
+                # Another worker stored some of these frames since the peek (a hand-over): the
+                # estimators saw the wrong frames, so they start again on what this worker claimed.
+                log.info("claims of %s/%s changed since the estimate; its estimators restart", *plan.key,
+                         extra={"event": "claims_changed", "fleet": plan.key[0], "vehicle_id": plan.key[1]})
+                pk = plan.state.pk
+                self._vehicles.pop(plan.key, None)
+                state = self._new_state(plan.frames[0], pk, load_health(session, pk))
+                redone = self._estimate(plan.key, state, plan.frames, plan.refs, actual)
+                if redone is None:
+                    self._fail(session, plan.key, state, plan.refs, actual, result, len(plan.refs))
+                    continue
+                plan = redone
+            out.append(plan)
+        return out
+
+    def _create_vehicle(self, session: Session, plan: _VehiclePlan, result: BatchResult, now: dt.datetime) -> bool:
+        """First sight: the vehicle's row, in its own savepoint (a bad row costs this vehicle only)."""
+        frame = plan.frames[0]
         try:
             with session.begin_nested():
-                self._process_vehicle(session, key, vehicle_frames, part, now)
-            result.add(part)
+                pk = vehicle_pk(session, frame.fleet, frame.vehicle_id, frame.vehicle_class, now)
+        except Exception as error:
+            if transient_database_error(error):
+                raise
+            self._log_failed(plan.key, plan.frames)
+            self._vehicles.pop(plan.key, None)
+            result.failed[plan.key] = len(plan.frames)
+            return False
+        plan.state.pk = pk
+        return True
+
+    def _new_state(self, frame: Frame, pk: int | None, health_flags: dict) -> _VehicleState:
+        estimators = VehicleEstimators(VEHICLE_CLASSES[frame.vehicle_class], self._calibrations.for_class(frame.vehicle_class), self._specs)
+        health = VehicleHealthTracker(frame.vehicle_class, frame.vehicle, self._fleet_health)
+        health.restore(health_flags)  # a restarted worker keeps the flags it had
+        stream = VehicleStream(frame.fleet, frame.vehicle_id, estimators, self._matcher, self._max_gap_s, health)
+        state = self._vehicles[frame.vehicle] = _VehicleState(pk, stream)
+        return state
+
+    def _estimate(self, key: tuple[str, str], state: _VehicleState, frames: list[Frame], refs: list[FrameRef],
+                  claims: list[Claim]) -> _VehiclePlan | None:
+        """One vehicle's part of the batch, computed in memory (None: its estimators failed)."""
+        accepted = [f for f, c in zip(frames, claims) if c in (Claim.ACCEPTED, Claim.RECLAIMED)]
+        part = BatchResult(accepted=len(accepted), duplicate=sum(c is Claim.DUPLICATE for c in claims),
+                           conflict=sum(c is Claim.CONFLICT for c in claims))
+        records: list[EstimateRecord] = []
+        started = time.perf_counter()
+        try:
+            for frame in accepted:
+                completed = state.stream.push(frame)
+                if any(math.isfinite(r.mu) for r in completed):
+                    part.completing.append((frame.fleet, frame.vehicle_id, frame.boot_id, frame.seq))
+                records.extend(completed)
+        except Exception:
+            self._log_failed(key, frames)
+            return None
+        finally:
+            part.estimate_s += time.perf_counter() - started
+        # Estimates are stored with the frame that completes them (latency, interfaces.md §3)
+        # and linked to their pass when it ends. Off the map, or direction not known yet: in no pass.
+        located = []
+        for record in records:
+            segment = self._segments.find(record.line_id, record.chainage_m)
+            located.append((record, segment if segment is not None and record.direction is not None else None))
+        ended = [p for record, segment in located for p in state.passes.add(record, segment)]
+        part.estimates = sum(math.isfinite(r.mu) for r in records)
+        part.records = records
+        new_seqs = [f for f, c in zip(frames, claims) if c is Claim.ACCEPTED]  # a reclaimed seq was counted when rejected
+        last = max(accepted, key=lambda f: f.t_end_ns) if accepted else None
+        placed = next((r for r in reversed(records) if r.line_id is not None), None) if last is not None else None
+        counters = CounterUpdate(
+            0, len(accepted), part.duplicate, part.conflict, sum(r.line_id is None for r in records),  # pk set when written
+            last_frame_at=dt.datetime.fromtimestamp(last.t_end_ns / 1e9, tz=dt.UTC) if last is not None else None,
+            last_lat=last.lat if last is not None else None, last_lon=last.lon if last is not None else None,
+            last_line_id=placed.line_id if placed is not None else None,
+            last_chainage_m=placed.chainage_m if placed is not None else None, placed=placed is not None,
+        )
+        return _VehiclePlan(
+            key, state, part, frames, refs, claims, located, ended,
+            [(boot_id, top, n) for boot_id, (top, n) in _max_seq_by_boot(new_seqs).items()], counters,
+            # From the boots and the ledger, not this worker's memory: right over restarts and
+            # workers. Frames that only extend a boot's run seamlessly cannot change it (max_seq
+            # and frames_seen grow together), so the steady state skips the subquery.
+            refresh_missing=not _continues(state.last_seq, accepted),
+            health=state.stream.health.pending() if state.stream.health is not None else None,
+            accepted=accepted,
+        )
+
+    def _write(self, session: Session, plans: list[_VehiclePlan], result: BatchResult, now: dt.datetime) -> None:
+        """Every vehicle's part in one set of statements; if that fails for a reason in the data,
+        each vehicle's part on its own, so that one bad vehicle costs only its own frames."""
+        try:
+            with session.begin_nested():
+                self._write_parts(session, plans, now)
+            done = plans
         except Exception as error:
             if transient_database_error(error):
                 raise  # the transaction is lost or a deadlock victim: the caller retries the batch
-            log.exception("frames of %s/%s could not be processed; counted as failed", *key,
-                          extra={"event": "vehicle_frames_failed", "fleet": key[0], "vehicle_id": key[1],
-                                 "frames": len(vehicle_frames),
-                                 "seq_first": vehicle_frames[0].seq, "seq_last": vehicle_frames[-1].seq})
-            self._vehicles.pop(key, None)  # its estimator state ran ahead of the database
-            result.failed[key] = len(vehicle_frames)
+            log.warning("a batch of %d vehicles could not be written together (%s); writing each on its own", len(plans), error,
+                        extra={"event": "batch_write_split", "vehicles": len(plans)})
+            done = []
+            for plan in plans:
+                try:
+                    with session.begin_nested():
+                        self._write_parts(session, [plan], now)
+                    done.append(plan)
+                except Exception as vehicle_error:
+                    if transient_database_error(vehicle_error):
+                        raise
+                    self._log_failed(plan.key, plan.accepted)
+                    self._fail(session, plan.key, plan.state, plan.refs, plan.claims, result, len(plan.refs))
+        for plan in done:
+            plan.state.first_write = False
+            for frame in plan.accepted:
+                plan.state.last_seq[frame.boot_id] = max(frame.seq, plan.state.last_seq.get(frame.boot_id, frame.seq))
+            if plan.health is not None:
+                plan.state.stream.health.persisted(plan.health)  # a failed batch drops the whole state anyway
+            result.add(plan.part)
+
+    def _write_parts(self, session: Session, plans: Sequence[_VehiclePlan], now: dt.datetime) -> None:
+        insert_estimate_rows(session, [row for plan in plans for row in estimate_rows(plan.state.pk, plan.located)])
+        ended = [(plan.state.pk, p) for plan in plans for p in plan.ended]
+        ids = iter(store_passes(session, ended, self._zone, self._threshold, estimates_stored=True))
+        for plan in plans:
+            plan.part.passes = sum(next(ids) is not None for _ in plan.ended)
+        note_boots(session, [(plan.state.pk, *boot) for plan in plans for boot in plan.boots], now)
+        add_counters(session, [replace(plan.counters, pk=plan.state.pk) for plan in plans])
+        refresh_frames_missing_many(session, [plan.state.pk for plan in plans if plan.refresh_missing])
+        for plan in plans:
+            if plan.health is not None:
+                session.execute(update(Vehicle).where(Vehicle.id == plan.state.pk).values(health=plan.health))
+
+    def _fail(self, session: Session, key: tuple[str, str], state: _VehicleState, refs: list[FrameRef], claims: list[Claim],
+              result: BatchResult, frames: int) -> None:
+        """Undo a vehicle's claims in this batch and drop its state (it ran ahead of the database)."""
+        unclaim(session, state.pk, [r for r, c in zip(refs, claims) if c is Claim.ACCEPTED],
+                [r for r, c in zip(refs, claims) if c is Claim.RECLAIMED])
+        self._vehicles.pop(key, None)
+        result.failed[key] = frames
+
+    @staticmethod
+    def _log_failed(key: tuple[str, str], frames: Sequence[Frame]) -> None:
+        log.exception("frames of %s/%s could not be processed; counted as failed", *key,
+                      extra={"event": "vehicle_frames_failed", "fleet": key[0], "vehicle_id": key[1], "frames": len(frames),
+                             "seq_first": frames[0].seq if frames else None, "seq_last": frames[-1].seq if frames else None})
 
     def flush(self, vehicle: tuple[str, str] | None = None) -> int:
         """End open passes (all vehicles, or one that went offline) and store them."""
@@ -206,8 +407,9 @@ class IngestSink:
                 state = self._vehicles.get(key)
                 if state is None:
                     continue
-                for p in state.passes.flush():
-                    stored += store_pass(session, state.pk, p, self._zone, self._threshold, estimates_stored=True) is not None
+                ended = [(state.pk, p) for p in state.passes.flush()]
+                stored += sum(pass_id is not None for pass_id in
+                              store_passes(session, ended, self._zone, self._threshold, estimates_stored=True))
         return stored
 
     def stream_counters(self) -> dict[str, int]:
@@ -225,79 +427,6 @@ class IngestSink:
         self._vehicles.pop(vehicle, None)
         self._fleet_health.forget(vehicle)
 
-    def _state(self, session: Session, frame: Frame, now: dt.datetime) -> _VehicleState:
-        state = self._vehicles.get(frame.vehicle)
-        if state is None:
-            pk = vehicle_pk(session, frame.fleet, frame.vehicle_id, frame.vehicle_class, now)
-            # A vehicle first seen through a rejected frame was recorded with an unknown class.
-            session.execute(update(Vehicle).where(Vehicle.id == pk, Vehicle.vehicle_class == UNKNOWN_CLASS).values(vehicle_class=frame.vehicle_class))
-            estimators = VehicleEstimators(VEHICLE_CLASSES[frame.vehicle_class], self._calibrations.for_class(frame.vehicle_class), self._specs)
-            health = VehicleHealthTracker(frame.vehicle_class, frame.vehicle, self._fleet_health)
-            health.restore(load_health(session, pk))  # a restarted worker keeps the flags it had
-            stream = VehicleStream(frame.fleet, frame.vehicle_id, estimators, self._matcher, self._max_gap_s, health)
-            state = self._vehicles[frame.vehicle] = _VehicleState(pk, stream)
-        return state
-
-    def _process_vehicle(self, session: Session, key: tuple[str, str], frames: list[Frame], result: BatchResult, now: dt.datetime) -> None:
-        state = self._state(session, frames[0], now)
-        refs = [FrameRef(f.boot_id, f.seq, f.t0_ns, frame_digest(f)) for f in frames]
-        claims = claim_frames(session, state.pk, refs, now)
-        accepted = [f for f, c in zip(frames, claims) if c in (Claim.ACCEPTED, Claim.RECLAIMED)]
-        new_seqs = [f for f, c in zip(frames, claims) if c is Claim.ACCEPTED]  # a reclaimed seq was counted when rejected
-        duplicate = sum(c is Claim.DUPLICATE for c in claims)
-        conflict = sum(c is Claim.CONFLICT for c in claims)
-        records: list[EstimateRecord] = []
-        started = time.perf_counter()
-        for frame in accepted:
-            completed = state.stream.push(frame)
-            if any(math.isfinite(r.mu) for r in completed):
-                result.completing.append((frame.fleet, frame.vehicle_id, frame.boot_id, frame.seq))
-            records.extend(completed)
-        result.estimate_s += time.perf_counter() - started
-        # Estimates are stored with the frame that completes them (latency, interfaces.md §3)
-        # and linked to their pass when it ends. Off the map, or direction not known yet: in no pass.
-        located = []
-        for record in records:
-            segment = self._segments.find(record.line_id, record.chainage_m)
-            located.append((record, segment if segment is not None and record.direction is not None else None))
-        store_estimates(session, state.pk, located)
-        for record, segment in located:
-            for p in state.passes.add(record, segment):
-                result.passes += store_pass(session, state.pk, p, self._zone, self._threshold, estimates_stored=True) is not None
-        result.estimates += sum(math.isfinite(r.mu) for r in records)
-        result.records.extend(records)
-        for boot_id, seqs in _max_seq_by_boot(new_seqs).items():
-            _note_boot(session, state.pk, boot_id, seqs, now)
-        last = max(accepted, key=lambda f: f.t_end_ns) if accepted else None
-        values: dict = {
-            "frames_accepted": Vehicle.frames_accepted + len(accepted),
-            "frames_duplicate": Vehicle.frames_duplicate + duplicate,
-            "frames_conflict": Vehicle.frames_conflict + conflict,
-            "frames_off_map": Vehicle.frames_off_map + sum(r.line_id is None for r in records),
-        }
-        if not _continues(state.last_seq, accepted):
-            # From the boots and the ledger, not this worker's memory: right over restarts and
-            # workers. Frames that only extend a boot's run seamlessly cannot change it (max_seq
-            # and frames_seen grow together), so the steady state skips the subquery.
-            values["frames_missing"] = frames_missing_of(session.get_bind().dialect.name, Vehicle.id)
-        for frame in accepted:
-            state.last_seq[frame.boot_id] = max(frame.seq, state.last_seq.get(frame.boot_id, frame.seq))
-        if last is not None:
-            placed = next((r for r in reversed(records) if r.line_id is not None), None)
-            values.update(last_frame_at=dt.datetime.fromtimestamp(last.t_end_ns / 1e9, tz=dt.UTC), last_lat=last.lat, last_lon=last.lon)
-            if placed is not None:
-                values.update(last_line_id=placed.line_id, last_chainage_m=placed.chainage_m)
-        health = state.stream.health.pending() if state.stream.health is not None else None
-        if health is not None:
-            values["health"] = health
-        session.execute(update(Vehicle).where(Vehicle.id == state.pk).values(**values))
-        if health is not None:
-            state.stream.health.persisted(health)  # a failed batch drops the whole state anyway
-        result.accepted += len(accepted)
-        result.duplicate += duplicate
-        result.conflict += conflict
-
-    @staticmethod
     @staticmethod
     def _rejections_by_vehicle(rejections: Sequence[Rejection], result: BatchResult) -> dict[tuple[str, str], _VehicleRejections]:
         """Counts every rejection in ``result``; returns those that name a vehicle, per vehicle."""
@@ -318,7 +447,7 @@ class IngestSink:
         state = self._vehicles.get(key)
         pk = state.pk if state else vehicle_pk(session, fleet, vehicle_id, UNKNOWN_CLASS, now)
         session.execute(update(Vehicle).where(Vehicle.id == pk).values(frames_rejected=Vehicle.frames_rejected + sum(reasons.values())))
-        plausible = _plausible_seqs(session, pk, rejected.seqs)
+        plausible = plausible_seqs(session, pk, rejected.seqs)
         if plausible:
             # The seq is accounted for (rejected), so its boot's gap accounting must not count it
             # missing: a ledger entry marks it, and the boot has seen it. A later valid copy takes
@@ -329,8 +458,7 @@ class IngestSink:
             for (boot_id, seq), claim in zip(plausible, claims):
                 if claim is Claim.ACCEPTED:
                     seen[boot_id].append(seq)
-            for boot_id, seqs in sorted(seen.items()):
-                _note_boot(session, pk, boot_id, (max(seqs), len(seqs)), now)
+            note_boots(session, [(pk, boot_id, max(seqs), len(seqs)) for boot_id, seqs in sorted(seen.items())], now)
             if seen:
                 refresh_frames_missing(session, pk)
         insert = postgresql.insert if session.get_bind().dialect.name == "postgresql" else sqlite.insert
@@ -339,31 +467,6 @@ class IngestSink:
             session.execute(statement.on_conflict_do_update(
                 index_elements=["vehicle_pk", "reason"], set_={"count": VehicleRejection.count + statement.excluded.count}
             ))
-
-
-def _plausible_seqs(session: Session, pk: int, seqs: Sequence[tuple[str, int]]) -> list[tuple[str, int]]:
-    """The rejected (boot, seq) that lie within a known boot's run, or extend it by one at a time.
-
-    A rejected frame's seq may be as damaged as its content: one far beyond its boot would open
-    a gap of frames never sent. Within the run it fills a gap (or duplicates a frame stored); the
-    next seq after the run is the frame that came next.
-    """
-    boots = sorted({boot_id for boot_id, _ in seqs})
-    top = dict(session.execute(select(VehicleBoot.boot_id, VehicleBoot.max_seq)
-                               .where(VehicleBoot.vehicle_pk == pk, VehicleBoot.boot_id.in_(boots))).all())
-    out = []
-    for boot_id, seq in sorted(set(seqs)):
-        if boot_id in top and seq <= top[boot_id] + 1:
-            out.append((boot_id, seq))
-            top[boot_id] = max(top[boot_id], seq)
-    return out
-
-
-def _greatest(session: Session, statement):  # type: ignore[no-untyped-def]
-    """max(stored, new) as SQL: GREATEST on PostgreSQL, the two-argument MAX on SQLite."""
-    if session.get_bind().dialect.name == "postgresql":
-        return func.greatest(VehicleBoot.max_seq, statement.excluded.max_seq)
-    return func.max(VehicleBoot.max_seq, statement.excluded.max_seq)
 
 
 def _max_seq_by_boot(frames: Sequence[Frame]) -> dict[str, tuple[int, int]]:
@@ -382,15 +485,3 @@ def _continues(last_seq: dict[str, int], accepted: Sequence[Frame]) -> bool:
             return False
         expected[frame.boot_id] = frame.seq
     return True
-
-
-def _note_boot(session: Session, pk: int, boot_id: str, seqs: tuple[int, int], now: dt.datetime) -> None:
-    top, n = seqs
-    insert = postgresql.insert if session.get_bind().dialect.name == "postgresql" else sqlite.insert
-    statement = insert(VehicleBoot).values(vehicle_pk=pk, boot_id=boot_id, first_seen_at=now, max_seq=top, frames_seen=n)
-    # Upsert: a worker taking over a vehicle mid-boot must not fail on the other worker's row.
-    session.execute(statement.on_conflict_do_update(
-        index_elements=["vehicle_pk", "boot_id"],
-        set_={"max_seq": _greatest(session, statement),
-              "frames_seen": VehicleBoot.frames_seen + statement.excluded.frames_seen},
-    ))

@@ -81,4 +81,18 @@ def sqlite_writers_take_turns(engine: Engine) -> None:
 
     @event.listens_for(engine, "begin")
     def _begin_immediate(connection) -> None:  # type: ignore[no-untyped-def]
-        connection.exec_driver_sql("BEGIN IMMEDIATE")
+        reading = connection.get_execution_options().get(READ_ONLY_OPTION, False)
+        connection.exec_driver_sql("BEGIN" if reading else "BEGIN IMMEDIATE")
+
+
+READ_ONLY_OPTION = "adhesion_read_only"
+
+
+def read_session_factory(sessions: sessionmaker[Session]) -> sessionmaker[Session]:
+    """Sessions on the same engine for work that only reads.
+
+    Under :func:`sqlite_writers_take_turns` they begin a deferred transaction, so reading does
+    not wait for (or block) another process's write; elsewhere they are ordinary sessions.
+    """
+    engine = sessions.kw["bind"]
+    return sessionmaker(engine.execution_options(**{READ_ONLY_OPTION: True}), expire_on_commit=False)

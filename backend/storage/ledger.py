@@ -22,7 +22,7 @@ from sqlalchemy import bindparam, delete, select, tuple_, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
-from backend.storage.models import FrameLedgerEntry, FrameLedgerRange
+from backend.storage.models import FrameLedgerEntry, FrameLedgerRange, Vehicle
 
 
 class Claim(enum.StrEnum):
@@ -59,14 +59,15 @@ def _claim_statement(session: Session):  # type: ignore[no-untyped-def]
         statement = _CLAIMS[dialect] = (
             _insert(session)(FrameLedgerEntry)
             .on_conflict_do_nothing(index_elements=["vehicle_pk", "boot_id", "seq"])
-            .returning(FrameLedgerEntry.boot_id, FrameLedgerEntry.seq)
+            .returning(FrameLedgerEntry.vehicle_pk, FrameLedgerEntry.boot_id, FrameLedgerEntry.seq)
         )
     return statement
 
 
-_RANGES_OF_BOOTS = select(FrameLedgerRange.boot_id, FrameLedgerRange.seq_first, FrameLedgerRange.seq_last).where(
-    FrameLedgerRange.vehicle_pk == bindparam("vehicle_pk"), FrameLedgerRange.boot_id.in_(bindparam("boots", expanding=True))
-)
+_RANGES_OF_BOOTS = select(FrameLedgerRange.vehicle_pk, FrameLedgerRange.boot_id, FrameLedgerRange.seq_first, FrameLedgerRange.seq_last)
+_IN_CHUNK = 300  # keys per IN list (3 columns a key: inside SQLite's bound-parameter limit)
+
+Key = tuple[int, str, int]  # vehicle_pk, boot_id, seq
 
 
 def claim_frames(session: Session, vehicle_pk: int, frames: Sequence[FrameRef], now: dt.datetime) -> list[Claim]:
@@ -74,83 +75,159 @@ def claim_frames(session: Session, vehicle_pk: int, frames: Sequence[FrameRef], 
 
     Frames repeated within the batch count as duplicates (or conflicts) of their first copy.
     """
-    first_index: dict[tuple[str, int], int] = {}
-    for index, ref in enumerate(frames):
-        first_index.setdefault((ref.boot_id, ref.seq), index)
-    unique = [frames[i] for i in sorted(first_index.values())]
+    return claim_many(session, {vehicle_pk: frames}, now)[vehicle_pk]
+
+
+def claim_many(session: Session, frames: dict[int, Sequence[FrameRef]], now: dt.datetime) -> dict[int, list[Claim]]:
+    """:func:`claim_frames` for several vehicles at once (vehicle_pk → its frames, in the order
+    their rows are to be locked): one insert for all, and one read each for the rarer cases
+    (frames seen before, or folded into ranges)."""
+    first_index, unique = _firsts(frames)
     # One prepared statement run over the rows (a multi-VALUES literal would be compiled every time).
-    statement = _claim_statement(session)
-    rows = [{"vehicle_pk": vehicle_pk, "boot_id": r.boot_id, "seq": r.seq, "t0_ns": r.t0_ns, "digest": r.digest, "received_at": now}
-            for r in unique]
-    claimed = {(row.boot_id, row.seq) for row in session.execute(statement, rows)}
-    compacted = _compacted(session, vehicle_pk, [r for r in unique if (r.boot_id, r.seq) in claimed])
+    rows = [{"vehicle_pk": key[0], "boot_id": ref.boot_id, "seq": ref.seq, "t0_ns": ref.t0_ns, "digest": ref.digest, "received_at": now}
+            for key, ref in unique.items()]
+    claimed: set[Key] = set()
+    if rows:
+        claimed = {(row.vehicle_pk, row.boot_id, row.seq) for row in session.execute(_claim_statement(session), rows)}
+    compacted = _compacted(session, sorted(claimed))
     if compacted:
         # Seen long ago: its entry was folded into a range; the new entry goes again.
-        session.execute(
-            delete(FrameLedgerEntry).where(FrameLedgerEntry.vehicle_pk == vehicle_pk,
-                                           tuple_(FrameLedgerEntry.boot_id, FrameLedgerEntry.seq).in_(sorted(compacted)))
-        )
+        E = FrameLedgerEntry
+        for chunk in _chunks(sorted(compacted)):
+            session.execute(delete(E).where(tuple_(E.vehicle_pk, E.boot_id, E.seq).in_(chunk)))
         claimed -= compacted
-    stored = _stored_digests(session, vehicle_pk, [r for r in unique if (r.boot_id, r.seq) not in claimed and (r.boot_id, r.seq) not in compacted])
-    reclaimed = _reclaim(session, vehicle_pk, [r for r in unique if stored.get((r.boot_id, r.seq)) == REJECTED_DIGEST
-                                               and r.digest != REJECTED_DIGEST])
-    outcomes = []
-    for index, ref in enumerate(frames):
-        key = (ref.boot_id, ref.seq)
-        if first_index[key] == index and key in claimed:
-            outcomes.append(Claim.ACCEPTED)
-            continue
-        if first_index[key] == index and key in reclaimed:
-            outcomes.append(Claim.RECLAIMED)
-            continue
-        if key in reclaimed:
-            outcomes.append(Claim.DUPLICATE if ref.digest == frames[first_index[key]].digest else Claim.CONFLICT)
-            continue
-        original = frames[first_index[key]].digest if key in claimed else stored.get(key)
-        # Past the per-frame retention only the range is known: content cannot be compared.
-        outcomes.append(Claim.DUPLICATE if original in (None, ref.digest) else Claim.CONFLICT)
-    return outcomes
+    stored = _stored_digests(session, sorted(key for key in unique if key not in claimed and key not in compacted))
+    reclaimed = _reclaim(session, [(key, unique[key]) for key in sorted(unique)
+                                   if stored.get(key) == REJECTED_DIGEST and unique[key].digest != REJECTED_DIGEST])
+    return _outcomes(frames, first_index, unique, claimed, reclaimed, stored)
 
 
-def _reclaim(session: Session, vehicle_pk: int, refs: Sequence[FrameRef]) -> set[tuple[str, int]]:
+def peek_many(session: Session, frames: dict[int, Sequence[FrameRef]]) -> dict[int, list[Claim]]:
+    """What :func:`claim_many` would answer now, read without writing (no lock taken).
+
+    A worker runs its estimators on the frames this predicts are new *before* it opens its
+    write transaction, so the estimation does not hold the database's write lock (SQLite has
+    one for the whole file). The claim itself still decides: where it differs (another worker
+    stored one of the frames in between), the vehicle's estimators start again on what the
+    claim accepted.
+    """
+    first_index, unique = _firsts(frames)
+    keys = sorted(unique)
+    stored = _stored_digests(session, keys)
+    compacted = _compacted(session, [key for key in keys if key not in stored])
+    claimed = {key for key in keys if key not in stored and key not in compacted}
+    reclaimed = {key for key in keys if stored.get(key) == REJECTED_DIGEST and unique[key].digest != REJECTED_DIGEST}
+    return _outcomes(frames, first_index, unique, claimed, reclaimed, stored)
+
+
+def peek_unknown(refs: Sequence[FrameRef]) -> list[Claim]:
+    """:func:`peek_many` for a vehicle the database has never seen: every first copy is new."""
+    frames = {0: refs}
+    first_index, unique = _firsts(frames)
+    return _outcomes(frames, first_index, unique, set(unique), set(), {})[0]
+
+
+def _firsts(frames: dict[int, Sequence[FrameRef]]) -> tuple[dict[Key, tuple[int, int]], dict[Key, FrameRef]]:
+    """Where each key's first copy is in the batch, (vehicle_pk, index), and that copy."""
+    first_index: dict[Key, tuple[int, int]] = {}
+    for pk, refs in frames.items():
+        for index, ref in enumerate(refs):
+            first_index.setdefault((pk, ref.boot_id, ref.seq), (pk, index))
+    return first_index, {key: frames[pk][index] for key, (pk, index) in first_index.items()}
+
+
+def _outcomes(frames: dict[int, Sequence[FrameRef]], first_index: dict[Key, tuple[int, int]], unique: dict[Key, FrameRef],
+              claimed: set[Key], reclaimed: set[Key], stored: dict[Key, bytes]) -> dict[int, list[Claim]]:
+    out: dict[int, list[Claim]] = {}
+    for pk, refs in frames.items():
+        outcomes = out[pk] = []
+        for index, ref in enumerate(refs):
+            key = (pk, ref.boot_id, ref.seq)
+            first = first_index[key] == (pk, index)
+            if first and key in claimed:
+                outcomes.append(Claim.ACCEPTED)
+            elif first and key in reclaimed:
+                outcomes.append(Claim.RECLAIMED)
+            elif key in reclaimed:
+                outcomes.append(Claim.DUPLICATE if ref.digest == unique[key].digest else Claim.CONFLICT)
+            else:
+                original = unique[key].digest if key in claimed else stored.get(key)
+                # Past the per-frame retention only the range is known: content cannot be compared.
+                outcomes.append(Claim.DUPLICATE if original in (None, ref.digest) else Claim.CONFLICT)
+    return out
+
+
+def unclaim(session: Session, vehicle_pk: int, accepted: Sequence[FrameRef], reclaimed: Sequence[FrameRef]) -> None:
+    """Undo this transaction's claims of frames that could not be processed after all.
+
+    ``accepted``: claimed as new (their entries go, so a resend is accepted); ``reclaimed``: taken
+    over from a rejected first copy (their entries are marked rejected again).
+    """
+    E = FrameLedgerEntry
+    keys = sorted((vehicle_pk, r.boot_id, r.seq) for r in accepted)
+    for chunk in _chunks(keys):
+        session.execute(delete(E).where(tuple_(E.vehicle_pk, E.boot_id, E.seq).in_(chunk)))
+    for ref in reclaimed:
+        session.execute(update(E).where(E.vehicle_pk == vehicle_pk, E.boot_id == ref.boot_id, E.seq == ref.seq)
+                        .values(digest=REJECTED_DIGEST, t0_ns=0))
+
+
+def _chunks(keys: Sequence, size: int = _IN_CHUNK):  # type: ignore[no-untyped-def]
+    for start in range(0, len(keys), size):
+        yield keys[start:start + size]
+
+
+def _reclaim(session: Session, refs: Sequence[tuple[Key, FrameRef]]) -> set[Key]:
     """Valid copies of seqs whose first copy was rejected: each entry is taken over once (the
     ``WHERE`` on the mark decides between two workers, as the insert does for new frames)."""
     won = set()
-    for ref in refs:
+    for key, ref in refs:
         result = session.execute(
             update(FrameLedgerEntry)
-            .where(FrameLedgerEntry.vehicle_pk == vehicle_pk, FrameLedgerEntry.boot_id == ref.boot_id,
+            .where(FrameLedgerEntry.vehicle_pk == key[0], FrameLedgerEntry.boot_id == ref.boot_id,
                    FrameLedgerEntry.seq == ref.seq, FrameLedgerEntry.digest == REJECTED_DIGEST)
             .values(digest=ref.digest, t0_ns=ref.t0_ns)
         )
         if result.rowcount:
-            won.add((ref.boot_id, ref.seq))
+            won.add(key)
     return won
 
 
-def _stored_digests(session: Session, vehicle_pk: int, refs: Sequence[FrameRef]) -> dict[tuple[str, int], bytes]:
-    if not refs:
-        return {}
-    keys = [(r.boot_id, r.seq) for r in refs]
-    rows = session.execute(
-        select(FrameLedgerEntry.boot_id, FrameLedgerEntry.seq, FrameLedgerEntry.digest).where(
-            FrameLedgerEntry.vehicle_pk == vehicle_pk, tuple_(FrameLedgerEntry.boot_id, FrameLedgerEntry.seq).in_(keys)
-        )
-    )
-    return {(row.boot_id, row.seq): row.digest for row in rows}
+def _stored_digests(session: Session, keys: Sequence[Key]) -> dict[Key, bytes]:
+    E = FrameLedgerEntry
+    out: dict[Key, bytes] = {}
+    for chunk in _chunks(keys):
+        rows = session.execute(select(E.vehicle_pk, E.boot_id, E.seq, E.digest).where(tuple_(E.vehicle_pk, E.boot_id, E.seq).in_(chunk)))
+        out.update({(row.vehicle_pk, row.boot_id, row.seq): row.digest for row in rows})
+    return out
 
 
-def _compacted(session: Session, vehicle_pk: int, refs: Sequence[FrameRef]) -> set[tuple[str, int]]:
+def _compacted(session: Session, keys: Sequence[Key]) -> set[Key]:
     """Which of these frames fall in a compacted range (seen long ago)."""
-    if not refs:
+    if not keys:
         return set()
-    boots = sorted({r.boot_id for r in refs})
-    ranges = session.execute(_RANGES_OF_BOOTS, {"vehicle_pk": vehicle_pk, "boots": boots}).all()
+    R = FrameLedgerRange
+    boots = sorted({(pk, boot_id) for pk, boot_id, _ in keys})
+    ranges: dict[tuple[int, str], list[tuple[int, int]]] = {}
+    for chunk in _chunks(boots):
+        for row in session.execute(_RANGES_OF_BOOTS.where(tuple_(R.vehicle_pk, R.boot_id).in_(chunk))):
+            ranges.setdefault((row.vehicle_pk, row.boot_id), []).append((row.seq_first, row.seq_last))
     if not ranges:
         return set()
-    return {
-        (r.boot_id, r.seq) for r in refs for g in ranges if g.boot_id == r.boot_id and g.seq_first <= r.seq <= g.seq_last
-    }
+    return {key for key in keys for first, last in ranges.get(key[:2], ()) if first <= key[2] <= last}
+
+
+def stored_frames(session: Session, fleet: str, vehicle_id: str, ids: Sequence[tuple[str, int]]) -> set[tuple[str, int]]:
+    """Which of a vehicle's frames, by (boot_id, seq), the ledger holds (per-frame rows or compacted ranges).
+
+    A worker taking a vehicle over asks this of the frames it buffered, to replay only those the
+    old owner did not store (backend/ingest/sharding.py).
+    """
+    pk = session.scalar(select(Vehicle.id).where(Vehicle.fleet == fleet, Vehicle.vehicle_id == vehicle_id))
+    if pk is None or not ids:
+        return set()
+    keys = sorted({(int(pk), boot_id, seq) for boot_id, seq in ids})
+    return {key[1:] for key in _stored_digests(session, keys)} | {key[1:] for key in _compacted(session, keys)}
 
 
 def compact(session: Session, older_than: dt.datetime, *, limit: int | None = None) -> int:

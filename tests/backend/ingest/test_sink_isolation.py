@@ -4,7 +4,7 @@ from __future__ import annotations
 
 
 import pytest
-from sqlalchemy import event, select
+from sqlalchemy import event, func, select
 
 from backend.storage.models import FrameLedgerEntry, Vehicle
 
@@ -57,3 +57,35 @@ def test_a_failed_transaction_leaves_no_state_behind(sink) -> None:
     assert sink.process([frame(0, vehicle="NEW")]).accepted == 1
     with sessions() as session:
         assert session.scalars(select(Vehicle).where(Vehicle.vehicle_id == "NEW")).one().frames_accepted == 1
+
+
+def test_frames_another_worker_stores_between_the_estimate_and_the_claim_are_counted_once(sqlite_url: str,
+                                                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    """The estimators run before the write transaction, on the frames the ledger did not hold
+    then; a frame another worker stores in between is a duplicate here, and this vehicle's
+    estimators start again on what this worker did claim."""
+    from .conftest import sink_on
+
+    ours_gen, theirs_gen = sink_on(sqlite_url), sink_on(sqlite_url)
+    (ours, sessions), (theirs, _) = next(ours_gen), next(theirs_gen)
+    try:
+        frames = [frame(seq) for seq in range(4)]
+        assert ours.process(frames[:2]).accepted == 2
+        stream_before = ours._vehicles[("chiltern", "168001")].stream
+        original_claim = ours._claim
+
+        def the_other_worker_stores_frame_2_first(session, plans, result, now):  # type: ignore[no-untyped-def]
+            assert theirs.process([frames[2]]).accepted == 1  # committed while ours has estimated, not yet claimed
+            return original_claim(session, plans, result, now)
+
+        monkeypatch.setattr(ours, "_claim", the_other_worker_stores_frame_2_first)
+        result = ours.process(frames[2:])
+        assert (result.accepted, result.duplicate) == (1, 1)  # frame 3 ours, frame 2 theirs
+        assert ours._vehicles[("chiltern", "168001")].stream is not stream_before  # its estimators started again
+        with sessions() as session:
+            assert session.scalar(select(func.count()).select_from(FrameLedgerEntry)) == 4
+            vehicle = session.scalars(select(Vehicle)).one()
+            assert (vehicle.frames_accepted, vehicle.frames_duplicate) == (4, 1)
+    finally:
+        for generator in (ours_gen, theirs_gen):
+            generator.close()

@@ -1,0 +1,300 @@
+"""Adding passes to the hour, day and running-sum rollups: a handful of statements per batch.
+
+The live worker ends tens of passes per batch, over many segments. Each pass adds to one or two
+hour rows and one day row per direction (its own and ``both``), and each day row to its segment's
+running sums (``rollup_cumulative``). Written one pass at a time that is some twenty statements a
+pass; here the increments of the whole batch are summed per rollup key first, and each table is
+read and written with one statement over all its keys (a fixed number per batch, whatever its
+size). The result is the same as adding the passes one by one: the rows hold sums, counts,
+minima and histograms, and the derived fields (p10, median, vehicles, low hours) are recomputed
+from the merged rows.
+
+On PostgreSQL the rows are locked (``SELECT … ORDER BY key FOR UPDATE``, in key order, so two
+workers adding to the same segments queue instead of deadlocking) before they are changed.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import math
+from collections import defaultdict
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from zoneinfo import ZoneInfo
+
+import numpy as np
+import numpy.typing as npt
+from sqlalchemy import bindparam, select, text, tuple_, update
+from sqlalchemy.dialects import postgresql, sqlite
+from sqlalchemy.orm import Session
+
+from backend.storage import histogram, rollup_cumulative
+from backend.storage.models import Pass as PassRow, SegmentCumulativeRollup, SegmentDayRollup, SegmentHourRollup
+
+HourKey = tuple[str, dt.date, int, str]  # segment_id, local_day, hour, direction
+DayKey = tuple[str, dt.date, str]  # segment_id, local_day, direction
+_IN_CHUNK = 400  # keys per IN list: well inside SQLite's bound-parameter limit with 4 columns a key
+
+
+@dataclass
+class Increment:
+    """What a batch adds to one rollup row."""
+
+    n_obs: int = 0
+    n_passes: int = 0
+    mu_min: float = math.inf
+    counts: npt.NDArray[np.int64] = field(default_factory=lambda: np.zeros(histogram.N_BINS, dtype=np.int64))
+
+    def add(self, mus: Sequence[float], counts_pass: bool) -> None:
+        self.n_obs += len(mus)
+        self.n_passes += int(counts_pass)
+        self.mu_min = min(self.mu_min, min(mus))
+        self.counts += histogram.counts_of(mus)
+
+
+@dataclass
+class RollupIncrements:
+    """The batch's additions, per hour key and per day key (each pass in its direction and ``both``)."""
+
+    hours: dict[HourKey, Increment] = field(default_factory=lambda: defaultdict(Increment))
+    days: dict[DayKey, Increment] = field(default_factory=lambda: defaultdict(Increment))
+
+    def add_pass(self, segment_id: str, direction: str, local_times: Sequence[dt.datetime], mus: Sequence[float]) -> None:
+        """One pass's valid estimates (local time and μ each, in time order).
+
+        A pass counts once in the hour and the day it entered (interfaces.md §3), and its
+        estimates in the hours and days they fall in.
+        """
+        by_hour: dict[tuple[dt.date, int], list[float]] = defaultdict(list)
+        for local, mu in zip(local_times, mus):
+            by_hour[(local.date(), local.hour)].append(mu)
+        entered = (local_times[0].date(), local_times[0].hour)
+        for rollup_direction in (direction, "both"):
+            days: dict[dt.date, list[float]] = defaultdict(list)
+            for (day, hour), hour_mus in sorted(by_hour.items()):
+                days[day].extend(hour_mus)
+                self.hours[(segment_id, day, hour, rollup_direction)].add(hour_mus, (day, hour) == entered)
+            for day, day_mus in days.items():
+                self.days[(segment_id, day, rollup_direction)].add(day_mus, day == entered[0])
+
+
+def write(session: Session, increments: RollupIncrements, low_threshold: float, zone: ZoneInfo, now: dt.datetime) -> None:
+    """Add the increments to the hour rows, then the day rows, then the running sums.
+
+    The passes themselves must already be in ``passes`` (a day row counts the distinct vehicles
+    of the passes that were on the segment that local day, in ``zone``).
+    """
+    if not increments.days:
+        return
+    hours = _add_hours(session, increments.hours)
+    cumulative = _add_days(session, increments.days, hours, low_threshold, zone, now)
+    _add_running_sums(session, cumulative, low_threshold)
+
+
+def _insert(session: Session):  # type: ignore[no-untyped-def]
+    return postgresql.insert if session.get_bind().dialect.name == "postgresql" else sqlite.insert
+
+
+def _chunks(keys: Sequence, size: int = _IN_CHUNK):  # type: ignore[no-untyped-def]
+    for start in range(0, len(keys), size):
+        yield keys[start:start + size]
+
+
+def _locked_rows(session: Session, columns: Sequence, key_columns: Sequence, keys: Sequence[tuple]) -> list:
+    """Rows whose key is in ``keys``, locked in key order on PostgreSQL."""
+    table = key_columns[0].table
+    out = []
+    for chunk in _chunks(keys):
+        query = select(*columns).where(tuple_(*key_columns).in_(chunk)).order_by(*key_columns)
+        if session.get_bind().dialect.name == "postgresql":
+            query = query.with_for_update(of=table)
+        out.extend(session.execute(query).all())
+    return out
+
+
+def _empty_hist() -> bytes:
+    return histogram.encode(np.zeros(histogram.N_BINS, dtype=np.uint32))
+
+
+_HOUR = SegmentHourRollup.__table__
+_HOUR_UPDATE = (
+    update(_HOUR)
+    .where(_HOUR.c.segment_id == bindparam("k_segment"), _HOUR.c.local_day == bindparam("k_day"),
+           _HOUR.c.hour == bindparam("k_hour"), _HOUR.c.direction == bindparam("k_direction"))
+    .values(n_obs=bindparam("v_n_obs"), n_passes=bindparam("v_n_passes"), mu_min=bindparam("v_mu_min"), mu_hist=bindparam("v_mu_hist"))
+)
+
+
+def _add_hours(session: Session, increments: dict[HourKey, Increment]) -> dict[HourKey, npt.NDArray[np.int64]]:
+    """Adds to the hour rows (created when missing); returns each key's merged histogram."""
+    keys = sorted(increments)
+    empty = _empty_hist()
+    session.execute(_insert(session)(_HOUR).on_conflict_do_nothing(), [
+        {"segment_id": s, "local_day": d, "hour": h, "direction": r, "n_obs": 0, "n_passes": 0, "mu_min": math.inf, "mu_hist": empty}
+        for s, d, h, r in keys
+    ])
+    c = _HOUR.c
+    rows = _locked_rows(session, (c.segment_id, c.local_day, c.hour, c.direction, c.n_obs, c.n_passes, c.mu_min, c.mu_hist),
+                        (c.segment_id, c.local_day, c.hour, c.direction), keys)
+    merged: dict[HourKey, npt.NDArray[np.int64]] = {}
+    updates = []
+    for row in rows:
+        key = (row.segment_id, row.local_day, row.hour, row.direction)
+        add = increments[key]
+        hist = histogram.decode(row.mu_hist).astype(np.int64) + add.counts
+        merged[key] = hist
+        updates.append({"k_segment": key[0], "k_day": key[1], "k_hour": key[2], "k_direction": key[3],
+                        "v_n_obs": row.n_obs + add.n_obs, "v_n_passes": row.n_passes + add.n_passes,
+                        "v_mu_min": min(row.mu_min, add.mu_min), "v_mu_hist": histogram.encode(hist)})
+    if len(updates) != len(keys):
+        raise RuntimeError(f"{len(keys) - len(updates)} hour rollup rows vanished while being updated")
+    session.execute(_HOUR_UPDATE, updates)
+    return merged
+
+
+_DAY = SegmentDayRollup.__table__
+_DAY_UPDATE = (
+    update(_DAY)
+    .where(_DAY.c.segment_id == bindparam("k_segment"), _DAY.c.local_day == bindparam("k_day"), _DAY.c.direction == bindparam("k_direction"))
+    .values(n_obs=bindparam("v_n_obs"), n_passes=bindparam("v_n_passes"), n_vehicles=bindparam("v_n_vehicles"),
+            mu_min=bindparam("v_mu_min"), mu_p10=bindparam("v_mu_p10"), mu_median=bindparam("v_mu_median"),
+            low_hours=bindparam("v_low_hours"), mu_hist=bindparam("v_mu_hist"), updated_at=bindparam("v_updated_at"))
+)
+
+
+@dataclass(frozen=True)
+class _DayChange:
+    """What one day row's update means for its running sums (``rollup_cumulative.add_day``)."""
+
+    counts: npt.NDArray[np.int64]
+    new_day: bool
+    low_delta: int
+
+
+def _add_days(session: Session, increments: dict[DayKey, Increment], hours: dict[HourKey, npt.NDArray[np.int64]],
+              low_threshold: float, zone: ZoneInfo, now: dt.datetime) -> dict[DayKey, _DayChange]:
+    keys = sorted(increments)
+    session.execute(_insert(session)(_DAY).on_conflict_do_nothing(), [
+        {"segment_id": s, "local_day": d, "direction": r, "n_obs": 0, "n_passes": 0, "n_vehicles": 0, "mu_min": math.inf,
+         "mu_p10": 0.0, "mu_median": 0.0, "low_hours": 0, "mu_hist": _empty_hist(), "updated_at": now}
+        for s, d, r in keys
+    ])
+    c = _DAY.c
+    rows = _locked_rows(session, (c.segment_id, c.local_day, c.direction, c.n_obs, c.n_passes, c.mu_min, c.mu_p10, c.mu_hist),
+                        (c.segment_id, c.local_day, c.direction), keys)
+    vehicles = _vehicles_of_days(session, keys, zone)
+    low_hours = _low_hours(session, keys, low_threshold)
+    updates = []
+    changes: dict[DayKey, _DayChange] = {}
+    for row in rows:
+        key = (row.segment_id, row.local_day, row.direction)
+        add = increments[key]
+        merged = histogram.decode(row.mu_hist).astype(np.int64) + add.counts
+        new_day = row.n_obs == 0  # created empty just now
+        was_low = not new_day and row.mu_p10 < low_threshold
+        p10 = histogram.quantile(merged, 0.1)
+        updates.append({"k_segment": key[0], "k_day": key[1], "k_direction": key[2],
+                        "v_n_obs": row.n_obs + add.n_obs, "v_n_passes": row.n_passes + add.n_passes,
+                        "v_n_vehicles": vehicles.get(key, 0), "v_mu_min": min(row.mu_min, add.mu_min),
+                        "v_mu_p10": p10, "v_mu_median": histogram.quantile(merged, 0.5), "v_low_hours": low_hours.get(key, 0),
+                        "v_mu_hist": histogram.encode(merged), "v_updated_at": now})
+        changes[key] = _DayChange(add.counts, new_day, int(p10 < low_threshold) - int(was_low))
+    if len(updates) != len(keys):
+        raise RuntimeError(f"{len(keys) - len(updates)} day rollup rows vanished while being updated")
+    session.execute(_DAY_UPDATE, updates)
+    return changes
+
+
+def _vehicles_of_days(session: Session, keys: Sequence[DayKey], zone: ZoneInfo) -> dict[DayKey, int]:
+    """Distinct vehicles that were on each segment that local day (a pass counts on every day
+    from the one it entered to the one it left: a pass across midnight is on both), per
+    direction and in ``both``."""
+    days = {(s, d) for s, d, _ in keys}
+    pairs = sorted(days | {(s, d - dt.timedelta(days=1)) for s, d in days})  # a pass entered the day before may end on the day
+    seen: dict[DayKey, set[int]] = defaultdict(set)
+    for chunk in _chunks(pairs):
+        query = (select(PassRow.segment_id, PassRow.local_day, PassRow.direction, PassRow.vehicle_pk, PassRow.left_at)
+                 .where(tuple_(PassRow.segment_id, PassRow.local_day).in_(chunk)))
+        for segment_id, first, direction, vehicle, left_at in session.execute(query):
+            left = (left_at if left_at.tzinfo is not None else left_at.replace(tzinfo=dt.UTC)).astimezone(zone).date()
+            day = first
+            while day <= left:
+                if (segment_id, day) in days:
+                    seen[(segment_id, day, direction)].add(vehicle)
+                    seen[(segment_id, day, "both")].add(vehicle)
+                day += dt.timedelta(days=1)
+    return {key: len(seen.get(key, ())) for key in keys}
+
+
+def _low_hours(session: Session, keys: Sequence[DayKey], low_threshold: float) -> dict[DayKey, int]:
+    """Per day row, the bit mask of its hours whose p10 μ is below the threshold (after this batch's hours)."""
+    c = _HOUR.c
+    found: list = []
+    for chunk in _chunks(keys):
+        found.extend(session.execute(select(c.segment_id, c.local_day, c.direction, c.hour, c.mu_hist)
+                                     .where(tuple_(c.segment_id, c.local_day, c.direction).in_(chunk))).all())
+    out: dict[DayKey, int] = defaultdict(int)
+    if not found:
+        return out
+    p10 = rollup_cumulative.quantile_rows(rollup_cumulative.decode_many([r.mu_hist for r in found]), 0.1)
+    for row, value in zip(found, p10):
+        if value < low_threshold:  # NaN (an empty hour) is never low
+            out[(row.segment_id, row.local_day, row.direction)] |= 1 << row.hour
+    return out
+
+
+_CUM = SegmentCumulativeRollup.__table__
+_CUM_UPDATE = (
+    update(_CUM)
+    .where(_CUM.c.segment_id == bindparam("k_segment"), _CUM.c.direction == bindparam("k_direction"), _CUM.c.local_day == bindparam("k_day"))
+    .values(days_low=_CUM.c.days_low + bindparam("v_low_delta"), mu_hist=bindparam("v_mu_hist"))
+)
+
+
+def _add_running_sums(session: Session, changes: dict[DayKey, _DayChange], low_threshold: float) -> None:
+    """The day rows' changes into ``rollup_segment_cumulative``.
+
+    The common case (a later pass on a day already observed, the latest day of its segment) is
+    one row per segment and direction, changed in one statement for the batch; a new day, a day
+    before the latest, or rows counted with another threshold go through
+    :func:`rollup_cumulative.add_day`, which inserts and shifts rows (or rebuilds).
+    """
+    per_pair: dict[tuple[str, str], list[dt.date]] = defaultdict(list)
+    for segment_id, day, direction in changes:
+        per_pair[(segment_id, direction)].append(day)
+    pairs = sorted(per_pair)
+    _lock_pairs(session, pairs)
+    first = min(day for days in per_pair.values() for day in days)
+    c = _CUM.c
+    later: dict[tuple[str, str], list] = defaultdict(list)
+    for chunk in _chunks(pairs):
+        query = select(c.segment_id, c.direction, c.local_day, c.low_threshold, c.mu_hist).where(
+            tuple_(c.segment_id, c.direction).in_(chunk), c.local_day >= first)
+        for row in session.execute(query):
+            later[(row.segment_id, row.direction)].append(row)
+    fast = []
+    for pair in pairs:
+        days = per_pair[pair]
+        change = changes[(pair[0], days[0], pair[1])]
+        rows = [r for r in later.get(pair, ()) if r.local_day >= min(days)]
+        if (len(days) == 1 and not change.new_day and len(rows) == 1 and rows[0].local_day == days[0]
+                and rows[0].low_threshold == low_threshold):
+            hist = rollup_cumulative.decode_many([rows[0].mu_hist])[0] + change.counts
+            fast.append({"k_segment": pair[0], "k_direction": pair[1], "k_day": days[0], "v_low_delta": change.low_delta,
+                         "v_mu_hist": rollup_cumulative.encode(hist)})
+            continue
+        for day in sorted(days):
+            slow = changes[(pair[0], day, pair[1])]
+            rollup_cumulative.add_day(session, pair[0], pair[1], day, slow.counts, slow.new_day, slow.low_delta, low_threshold)
+    if fast:
+        session.execute(_CUM_UPDATE, fast)
+
+
+def _lock_pairs(session: Session, pairs: Sequence[tuple[str, str]]) -> None:
+    """``rollup_cumulative``'s advisory lock of each segment × direction, taken in sorted order."""
+    if session.get_bind().dialect.name != "postgresql" or not pairs:
+        return
+    keys = [rollup_cumulative.lock_key(s, d) for s, d in pairs]
+    # unnest yields the array in order, so the locks are taken in sorted order.
+    session.execute(text("SELECT pg_advisory_xact_lock(k) FROM unnest(CAST(:keys AS BIGINT[])) AS t(k)"), {"keys": keys}).all()
+
