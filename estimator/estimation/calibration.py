@@ -54,6 +54,7 @@ class CalibrationTable:
         object.__setattr__(self, "speed_mps", s)
         object.__setattr__(self, "mu", m)
         object.__setattr__(self, "statistic", v)
+        object.__setattr__(self, "_log_statistic", np.log(v))  # row() runs every second per vehicle
 
     @property
     def increasing(self) -> bool:
@@ -67,8 +68,18 @@ class CalibrationTable:
         """The statistic against μ at one speed (linear between rows, end rows beyond)."""
         if self.speed_mps.size == 1:
             return self.statistic[0]
-        logs = np.log(self.statistic)
-        return np.exp(np.array([np.interp(speed_mps, self.speed_mps, logs[:, j]) for j in range(self.mu.size)]))
+        logs, speeds, x = self._log_statistic, self.speed_mps, float(speed_mps)
+        # np.interp of every column at once, with its arithmetic (the same floats): ends held,
+        # an exact knot returned as is, else slope × (x − x_j) + y_j.
+        if not x < speeds[-1]:
+            return np.exp(logs[-1]) if not math.isnan(x) else np.full(self.mu.size, math.nan)
+        if not x > speeds[0]:
+            return np.exp(logs[0])
+        j = int(np.searchsorted(speeds, x, side="right")) - 1
+        if speeds[j] == x:
+            return np.exp(logs[j])
+        slope = (logs[j + 1] - logs[j]) / (speeds[j + 1] - speeds[j])
+        return np.exp(slope * (x - speeds[j]) + logs[j])
 
     def lookup(self, statistic: float, speed_mps: float) -> Lookup:
         """μ for a measured statistic at a speed."""

@@ -68,7 +68,7 @@ from scipy import signal
 from estimator.contact.kalker import creep_coefficients, wheel_rail_semi_axes
 from estimator.estimation.base import Indication, SampleBlock, abstain, screen
 from estimator.estimation.calibration import CalibrationTable
-from estimator.estimation.signals import StreamingFilter
+from estimator.estimation.signals import StreamingFilter, designed_once
 from estimator.sensors import MEMS, SensorGrade
 from estimator.vehicles.params import VehicleParams
 
@@ -91,6 +91,7 @@ MIN_SPEED_MPS = 15.0
 MIN_RADIUS_M = 800.0
 
 
+@designed_once
 def _integrator_chain_sos(rate_hz: float, n_integrators: int, low_hz: float = BAND_HZ[0],
                           high_hz: float = BAND_HZ[1]) -> FloatArray:
     """Sections of ``HP(s)·LP(s)/s^n``: the band-pass followed by ``n`` drift-free integrators.
@@ -123,6 +124,12 @@ def _integrator_chain_sos(rate_hz: float, n_integrators: int, low_hz: float = BA
 
 def _energy(sos: FloatArray, rate_hz: float, seconds: float = 20.0) -> FloatArray:
     """Impulse response of ``sos`` (for noise-gain sums)."""
+    return _impulse_response(np.ascontiguousarray(sos, dtype=np.float64).tobytes(), sos.shape[0], rate_hz, seconds)
+
+
+@designed_once
+def _impulse_response(sections: bytes, n_sections: int, rate_hz: float, seconds: float) -> FloatArray:
+    sos = np.frombuffer(sections, dtype=np.float64).reshape(n_sections, 6).copy()  # sosfilt needs a writeable buffer
     impulse = np.zeros(int(seconds * rate_hz))
     impulse[0] = 1.0
     return signal.sosfilt(sos, impulse)

@@ -46,6 +46,7 @@ and 4.9 % (measured, tested).
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numba
@@ -56,6 +57,36 @@ from scipy import signal
 FloatArray = npt.NDArray[np.float64]
 
 
+def designed_once(design):  # type: ignore[no-untyped-def]
+    """Cache a filter design function of hashable arguments; each call gets its own copy.
+
+    Every vehicle's estimators design the same few filters for the same sample rates when they
+    start and restart (a vehicle's first frame cost ~0.1 s of scipy design code). A copy of a
+    few dozen floats keeps the cached result safe from a caller that changes it in place (and
+    scipy.signal wants writeable arrays).
+    """
+    cached = functools.lru_cache(maxsize=256)(design)
+
+    @functools.wraps(design)
+    def wrapper(*args, **kwargs):  # type: ignore[no-untyped-def]
+        return cached(*args, **kwargs).copy()
+
+    wrapper.cache_info = cached.cache_info  # type: ignore[attr-defined]
+    return wrapper
+
+
+@functools.lru_cache(maxsize=1024)
+def _unit_steady_state(sections: bytes, n_sections: int) -> FloatArray:
+    return signal.sosfilt_zi(np.frombuffer(sections, dtype=np.float64).reshape(n_sections, 6).copy())
+
+
+def unit_steady_state(sos: FloatArray) -> FloatArray:
+    """``scipy.signal.sosfilt_zi(sos)`` (the state for a unit step), computed once per filter."""
+    sos = np.ascontiguousarray(sos, dtype=np.float64)
+    return _unit_steady_state(sos.tobytes(), sos.shape[0]).copy()
+
+
+@designed_once
 def bandpass_integrator_sos(
     rate_hz: float, low_hz: float = 0.2, high_hz: float = 20.0, hp_order: int = 3, lp_order: int = 2
 ) -> FloatArray:
@@ -94,6 +125,7 @@ def bandpass_integrator_sos(
     return np.asarray(signal.zpk2sos(z, p, k), dtype=np.float64)
 
 
+@designed_once
 def bandpass_sos(rate_hz: float, low_hz: float, high_hz: float, order: int = 2) -> FloatArray:
     """Butterworth band-pass ``low_hz``–``high_hz`` [Hz] (order ``order`` each side) as sections."""
     if not 0 < low_hz < high_hz < rate_hz / 2:
@@ -148,7 +180,7 @@ class SosBank:
         self.source = np.asarray(source, dtype=np.int64)
         if self.source.shape != (self.sos.shape[0],):
             raise ValueError("one input row per filter")
-        self._zi_unit = np.stack([signal.sosfilt_zi(s) for s in self.sos])  # (n_filters, n_sections, 2)
+        self._zi_unit = np.stack([unit_steady_state(s) for s in self.sos])  # (n_filters, n_sections, 2)
         self._zi: FloatArray | None = None
 
     def reset(self) -> None:

@@ -194,3 +194,18 @@ def test_band_periodogram_matches_welch(n: int) -> None:
     rng = np.random.default_rng(n)
     x = np.cumsum(rng.normal(size=n)) + rng.normal(size=n)
     np.testing.assert_allclose(model_based.band_periodogram(x, 200.0), reference_band_periodogram(x, 200.0), rtol=RTOL, atol=0)
+
+
+def test_a_calibration_row_is_bit_identical_to_interpolating_each_column() -> None:
+    """CalibrationTable.row interpolates every column at once; np.interp per column is the reference."""
+    from estimator.estimation.calibration import CalibrationTable
+
+    rng = np.random.default_rng(1)
+    speeds = np.array([16.7, 25.0, 33.3, 41.7, 55.6])
+    mu = np.array([0.02, 0.05, 0.1, 0.3, 0.56])
+    statistic = np.sort(rng.uniform(1.0, 10.0, (speeds.size, mu.size)), axis=1)
+    table = CalibrationTable(speeds, mu, statistic)
+    logs = np.log(statistic)
+    for x in [*rng.uniform(5.0, 70.0, 500), *speeds, 0.0, 1e9, float("nan")]:
+        expected = np.exp(np.array([np.interp(x, speeds, logs[:, j]) for j in range(mu.size)]))
+        np.testing.assert_array_equal(table.row(x), expected)
