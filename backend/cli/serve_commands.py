@@ -4,6 +4,8 @@ scale-out worker) and ``adhesion router`` (a Zenoh router for machines without z
 from __future__ import annotations
 
 import argparse
+import logging
+import os
 import signal
 import threading
 from importlib import resources
@@ -22,6 +24,7 @@ from backend.fleet.publisher import FleetPublisher, make_fleet
 from backend.ingest.runtime import IngestSetupError, build_ingest
 from backend.ingest.service import IngestService
 from backend.ingest.sharding import default_worker_id, shard_transport
+from backend.ingest.workers import IngestWorkers
 from backend.ingest.status_server import StatusServer
 from backend.network.files import read_network_file
 from backend.pipeline.estimators import production_specs
@@ -32,6 +35,8 @@ from backend.transport.sharded import worker_key
 from backend.transport.zenoh_config import SessionSpec, ZenohConfigError, session_spec
 from backend.transport.zenoh_transport import TransportError, ZenohTransport
 
+log = logging.getLogger(__name__)
+
 
 def register(commands: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     serve = commands.add_parser("serve", help="run the API, the web map and Zenoh ingest (embedded router)")
@@ -39,6 +44,8 @@ def register(commands: argparse._SubParsersAction) -> None:  # type: ignore[type
     serve.add_argument("--port", type=int, default=8000)
     serve.add_argument("--no-ingest", action="store_true", help="API and map only (ingest runs elsewhere)")
     serve.add_argument("--demo-fleet", type=int, default=0, metavar="N", help="also run N simulated vehicles on the demo network (the demo)")
+    serve.add_argument("--ingest-workers", type=int, default=1, metavar="N",
+                       help="ingest processes sharing the vehicles (default 1: in this process; N > 1 adds N-1 'adhesion ingest' children)")
     serve.add_argument("--latency-log", type=Path, default=None, metavar="FILE", help=argparse.SUPPRESS)  # load tests only
     _add_zenoh_config(serve)
     serve.set_defaults(handler=run_serve)
@@ -51,6 +58,7 @@ def register(commands: argparse._SubParsersAction) -> None:  # type: ignore[type
     ingest.add_argument("--buffer-seconds", type=float, default=15.0, metavar="B", help="seconds of other workers' frames kept for a takeover (default 15)")
     ingest.add_argument("--status-port", type=int, default=None, metavar="P", help="serve this worker's /healthz, /readyz and /metrics on port P (health checks, Prometheus)")
     ingest.add_argument("--status-host", default="0.0.0.0", metavar="H", help="address of the status endpoint (default 0.0.0.0: reachable by the orchestrator)")
+    ingest.add_argument("--exit-with-parent", action="store_true", help=argparse.SUPPRESS)  # serve --ingest-workers: no orphans
     _add_zenoh_config(ingest)
     ingest.set_defaults(handler=run_ingest)
 
@@ -91,40 +99,72 @@ def run_serve(args: argparse.Namespace, settings: Settings) -> int:
         raise CliError(f"--port must be between 0 and 65535 (got {args.port})")
     if args.demo_fleet and not 1 <= args.demo_fleet <= 200:
         raise CliError("--demo-fleet must be between 1 and 200 (use 'adhesion fleet' for load tests)")
+    if not 1 <= args.ingest_workers <= 64:
+        raise CliError(f"--ingest-workers must be between 1 and 64 (got {args.ingest_workers})")
     app = create_app(settings, bind_host=args.host)  # ADHESION_API_AUTH=auto: open on loopback only
-    service = transport = retention = None
+    service = transport = retention = sharded = workers = None
     if not args.no_ingest:
         if args.demo_fleet and (args.config or settings.zenoh_config):
             raise CliError("--demo-fleet runs unauthenticated vehicles: not with a secured router (--config)")
-        transport = _open(_session("router", settings, args, listen=True))
+        spec = _session("router", settings, args, listen=True)
+        if args.ingest_workers > 1 and not any(e.startswith("tcp/") for e in spec.listen):
+            raise CliError("--ingest-workers > 1 needs a tcp/ endpoint in ADHESION_ZENOH_LISTEN (the workers connect to it)")
+        transport = _open(spec)
         engine = make_engine(settings.database_url)
         sqlite_writers_take_turns(engine)  # several ingest processes may share one SQLite file
         try:
-            service = build_ingest(settings, engine, transport, FRAMES_ALL_KEYEXPR, latency_log=args.latency_log)
+            if args.ingest_workers > 1:
+                group = f"serve-{args.port}"
+                sharded = shard_transport(transport, session_factory(engine), production_specs(), group=group,
+                                          worker_id=f"{group}-0")
+            service = build_ingest(settings, engine, sharded or transport, FRAMES_ALL_KEYEXPR, latency_log=args.latency_log)
         except IngestSetupError as exc:
             transport.close()
             raise CliError(str(exc)) from None
         except BaseException:
             transport.close()
             raise
+        if sharded is not None:
+            service.metrics.extra_sources.append(sharded.prometheus)
+            sharded.start()
+            workers = IngestWorkers(args.ingest_workers - 1, group, spec, args).start()
         service.start()
         app.state.ingest = service
         retention = RetentionJob(session_factory(engine), settings.raw_retention_days).start()  # hourly, in chunks
     fleet = _start_demo_fleet(args.demo_fleet, settings) if args.demo_fleet and service is not None else None
     announce_access(app.state.auth_mode, args.host, app.state.engine)
+    # uvicorn shuts down gracefully on SIGTERM (docker stop, systemd) and then raises it again
+    # with the handler it found: the default one would end the process before the ingest below
+    # stores what it has queued and the child workers are stopped.
+    previous = signal.signal(signal.SIGTERM, _terminated)
     try:
         # access_log off: ours (backend.api.access, at --log-level INFO) hides ?access_token=.
         uvicorn.run(app, host=args.host, port=args.port, log_level="info", access_log=False)
+    except _Terminated:
+        pass
     finally:
+        signal.signal(signal.SIGTERM, previous)
         if retention is not None:
             retention.stop()
         if fleet is not None:
             fleet.stop()
+        if workers is not None:
+            workers.stop()
         if service is not None:
             service.stop()
+        if sharded is not None:
+            sharded.close()
         if transport is not None:
             transport.close()
     return 0
+
+
+class _Terminated(Exception):
+    """SIGTERM after uvicorn's graceful shutdown: stop the rest, then exit 0."""
+
+
+def _terminated(_signum: int, _frame: object) -> None:
+    raise _Terminated
 
 
 def _start_demo_fleet(count: int, settings: Settings) -> FleetPublisher:
@@ -148,11 +188,17 @@ def _run_fleet(publisher: FleetPublisher) -> None:
         publisher.transport.close()
 
 
-def _wait_for_signal() -> None:
+def _wait_for_signal(*, exit_with_parent: bool = False) -> None:
+    """Until SIGINT or SIGTERM (or, with ``exit_with_parent``, until the parent process is gone:
+    a child of ``serve --ingest-workers`` whose serve was killed must not run on alone)."""
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    stop.wait()
+    parent = os.getppid()
+    while not stop.wait(1.0):
+        if exit_with_parent and os.getppid() != parent:
+            log.warning("the parent process %d is gone; this ingest worker stops", parent, extra={"event": "parent_gone"})
+            return
 
 
 def run_ingest(args: argparse.Namespace, settings: Settings) -> int:
@@ -189,7 +235,7 @@ def run_ingest(args: argparse.Namespace, settings: Settings) -> int:
         status = _start_status_server(args, settings, service, engine)
         share = f" as worker {sharded.worker_id} of shard group {sharded.group}" if sharded is not None else ""
         print(f"ingesting {args.key_expr} from {', '.join(spec.connect)}{share}", flush=True)
-        _wait_for_signal()
+        _wait_for_signal(exit_with_parent=args.exit_with_parent)
         if status is not None:
             status.stop()
         retention.stop()

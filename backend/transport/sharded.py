@@ -37,6 +37,7 @@ from backend.transport.keyexpr import matches
 log = logging.getLogger(__name__)
 
 WORKERS_PREFIX = "adhesion/v1/_workers"
+REMOVAL_CONFIRMATIONS = 4  # membership queries in a row that must miss a worker before it is dropped (see _reconcile)
 
 FrameId = tuple[str, int]  # (boot_id, seq)
 #: ``(fleet, vehicle_id, frame ids) -> the ids already stored`` (the shared frame ledger).
@@ -227,6 +228,7 @@ class ShardedTransport:
         self._members: set[str] = set()
         self._member_log: list[LivelinessChange] | None = None  # events seen during a reconcile
         self._suspect: set[str] | None = None  # a query's member set that differed, to confirm
+        self._suspect_count = 0  # how many queries in a row have answered it
         self._joined_until: float | None = None  # None: not joined; else end of the join hand-over
         self._frames: list[_FrameSubscription] = []
         self._watches: list[_Watch] = []
@@ -381,11 +383,14 @@ class ShardedTransport:
                 self._rebalance()
 
     def _reconcile(self, *, confirm: bool = True) -> None:
-        """Compare the member set with a full query; repair it when two queries in a row agree.
+        """Compare the member set with a full query; repair it when queries in a row agree.
 
-        Liveliness events are the source of truth. A query answered while this process is
-        under load can miss tokens (its replies wait behind blocked callbacks), so one odd
-        answer is only noted, and events seen while it ran cancel it.
+        Liveliness events are the source of truth. A query answered while this process (or the
+        router's) is under load can miss tokens (its replies wait behind blocked callbacks), so
+        an odd answer is only noted, and events seen while it ran cancel it. A member the query
+        adds is repaired on the second answer in a row; one it drops only on the
+        :data:`REMOVAL_CONFIRMATIONS`-th (a wrong removal moves that worker's vehicles twice,
+        and a worker that really left has its token's removal delivered as an event anyway).
         """
         with self._lock:
             self._member_log = []
@@ -405,14 +410,17 @@ class ShardedTransport:
             if self._joined_until is not None:
                 members.add(self.worker_id)
             if members == self._members:
-                self._suspect = None
+                self._suspect, self._suspect_count = None, 0
                 return
             if confirm and (events or self._suspect != members):
-                self._suspect = None if events else members
+                self._suspect, self._suspect_count = (None, 0) if events else (members, 1)
+                return
+            if confirm and self._members - members and self._suspect_count + 1 < REMOVAL_CONFIRMATIONS:
+                self._suspect_count += 1  # the same members missing again: not yet convincing
                 return
             if confirm:
                 log.warning("shard group %s: membership repaired to %s", self.group, sorted(members))
-            self._suspect = None
+            self._suspect, self._suspect_count = None, 0
             self._members = members
             self._rebalance()
 

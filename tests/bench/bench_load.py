@@ -1,6 +1,6 @@
 """Load test of the live path (not a test): ``adhesion serve`` + a prerecorded ``adhesion fleet``.
 
-    .venv/bin/python -m tests.bench.bench_load --vehicles 200 --duration 300
+    .venv/bin/python -m tests.bench.bench_load --vehicles 200 --duration 300 [--ingest-workers 2]
     .venv/bin/python -m tests.bench.bench_load --sweep 20,40,60 --duration 60
 
 Starts ``adhesion serve`` in a subprocess (SQLite file in a temporary directory, the demo network
@@ -19,6 +19,11 @@ publishing it waits for the ingest queue to drain, then accounts for every frame
   busiest thread (the ingest worker: one thread, so 1.0 means it is saturated); the fleet's own
   CPU per published frame (its ``--publish-log``), to show the generator is not the bottleneck;
 * the machine's load average at the start and the end (other work on a shared machine).
+
+With ``--ingest-workers N`` serve runs N ingest workers in one shard group (its own and N-1
+``adhesion ingest`` children, ``serve --ingest-workers``). Serve's ``/metrics`` then counts its
+own share only, so the frames are accounted from the database (the vehicles' counters and
+rejections, summed over every worker) and the latency logs of all workers are joined.
 
 The last line is ``PASS`` (no frame lost, dropped or failed, p99 ≤ 2 s) or ``FAIL`` and the exit
 status says the same. ``--sweep`` runs increasing N, stops at the first that fails and reports
@@ -88,6 +93,7 @@ class Outcome:
     load_before: tuple[float, float, float] = (0.0, 0.0, 0.0)
     load_after: tuple[float, float, float] = (0.0, 0.0, 0.0)
     affinity: dict[str, str] = field(default_factory=dict)
+    ingest_workers: int = 1
 
     @property
     def accounted(self) -> int:
@@ -222,8 +228,40 @@ def prepare(workdir: Path, env: dict[str, str]) -> None:
         subprocess.run(adhesion(*args), env=env, cwd=workdir, check=True, stdout=subprocess.DEVNULL)
 
 
-def run_once(vehicles: int, duration_s: float, *, keep: Path | None, drain_timeout_s: float, warmup_s: float) -> Outcome:
-    outcome = Outcome(vehicles, duration_s, warmup_s=warmup_s)
+def database_counters(db_path: Path) -> tuple[dict[str, float], dict[str, int]]:
+    """Frame outcomes over every worker, from the database (as /metrics names them).
+
+    Stored frames are the ledger's rows (each frame once, whichever worker stored it). A frame
+    two workers both received during a hand-over is stored by one and is a duplicate for the
+    other: those duplicates are replays between workers, not frames the fleet sent twice, so
+    they are shown (``replayed_duplicate``) but not added to the frames accounted for.
+    """
+    with sqlite3.connect(f"file:{db_path}?mode=ro", uri=True, timeout=30) as db:
+        stored = db.execute("SELECT count(*) FROM frame_ledger").fetchone()[0]
+        duplicate, conflict = db.execute("SELECT coalesce(sum(frames_duplicate), 0), coalesce(sum(frames_conflict), 0) FROM vehicles").fetchone()
+        rejected = dict(db.execute("SELECT reason, sum(count) FROM vehicle_rejections GROUP BY reason").fetchall())
+    return ({"accepted": stored, "duplicate": 0, "replayed_duplicate": duplicate, "conflict": conflict},
+            {r: int(n) for r, n in rejected.items()})
+
+
+def children_of(pid: int, expected: int, timeout_s: float = 60.0) -> list[int]:
+    """The child processes of ``pid`` (serve's ingest workers), once ``expected`` of them run."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        found = []
+        for task in Path(f"/proc/{pid}/task").iterdir():
+            try:
+                found += [int(c) for c in (task / "children").read_text().split()]
+            except OSError:
+                continue
+        if len(found) >= expected or time.monotonic() > deadline:
+            return found
+        time.sleep(0.2)
+
+
+def run_once(vehicles: int, duration_s: float, *, keep: Path | None, drain_timeout_s: float, warmup_s: float,
+             ingest_workers: int = 1) -> Outcome:
+    outcome = Outcome(vehicles, duration_s, warmup_s=warmup_s, ingest_workers=ingest_workers)
     with tempfile.TemporaryDirectory(prefix="bench-load-") as tmp:
         workdir = keep or Path(tmp)
         workdir.mkdir(parents=True, exist_ok=True)
@@ -235,10 +273,14 @@ def run_once(vehicles: int, duration_s: float, *, keep: Path | None, drain_timeo
         prepare(workdir, env)
         latency_log, publish_log = workdir / "latency.tsv", workdir / "published.npz"
         with open(workdir / "serve.log", "wb") as serve_out, open(workdir / "fleet.log", "wb") as fleet_out:
-            serve = subprocess.Popen(adhesion("serve", "--port", str(http_port), "--latency-log", str(latency_log)),
+            serve = subprocess.Popen(adhesion("serve", "--port", str(http_port), "--latency-log", str(latency_log),
+                                              "--ingest-workers", str(ingest_workers)),
                                      env=env, cwd=workdir, stdout=serve_out, stderr=subprocess.STDOUT)
             try:
                 _wait_http(http_port, serve)
+                workers = {f"worker {i + 1}": pid for i, pid in enumerate(children_of(serve.pid, ingest_workers - 1))} if ingest_workers > 1 else {}
+                if ingest_workers > 1:  # the children join the shard group (they print it, into serve's log)
+                    _wait_log(workdir / "serve.log", "ingesting ", ingest_workers - 1, serve)
                 outcome.load_before = os.getloadavg()
                 started = time.monotonic()
                 fleet = subprocess.Popen(
@@ -246,7 +288,7 @@ def run_once(vehicles: int, duration_s: float, *, keep: Path | None, drain_timeo
                              "--connect", endpoint, "--publish-log", str(publish_log)),
                     env=env, cwd=workdir, stdout=fleet_out, stderr=subprocess.STDOUT)
                 outcome.affinity = {"serve": cpus_of(serve.pid), "fleet": cpus_of(fleet.pid)}
-                with CpuSampler({"serve": serve.pid, "fleet": fleet.pid}) as sampler:
+                with CpuSampler({"serve": serve.pid, "fleet": fleet.pid, **workers}) as sampler:
                     outcome.cpu_s["fleet"] = wait_cpu(fleet, duration_s + 300)  # it exits once it has published and saved its log
                 if fleet.returncode != 0:
                     raise RuntimeError(f"adhesion fleet exited with {fleet.returncode}: see {workdir / 'fleet.log'}")
@@ -256,10 +298,14 @@ def run_once(vehicles: int, duration_s: float, *, keep: Path | None, drain_timeo
                 put = published["published_ns"]
                 if put.size:
                     outcome.publish_wall_s, cpu, busiest = sampler.window(int(put.min()), int(put.max()))
-                    outcome.publish_cpu_s = {"serve": cpu["serve"], "serve busiest thread": busiest, "fleet (sampled)": cpu.get("fleet", 0.0)}
-                outcome.drain_s = _drain(http_port, outcome.published, drain_timeout_s)
+                    outcome.publish_cpu_s = {"serve": cpu["serve"], "serve busiest thread": busiest, "fleet (sampled)": cpu.get("fleet", 0.0),
+                                             **{name: cpu.get(name, 0.0) for name in workers}}
+                outcome.drain_s = _drain(http_port, outcome.published, drain_timeout_s, db_path if ingest_workers > 1 else None)
                 outcome.wall_s = time.monotonic() - started
                 outcome.counters, outcome.rejected, outcome.stages = get_metrics(http_port)
+                if ingest_workers > 1:  # serve's /metrics holds its own share: count every worker's from the database
+                    counted, outcome.rejected = database_counters(db_path)
+                    outcome.counters.update(counted)
                 outcome.load_after = os.getloadavg()
             finally:
                 serve.send_signal(signal.SIGINT)  # uvicorn stops, then ingest stores what is queued
@@ -284,11 +330,23 @@ def _wait_http(port: int, proc: subprocess.Popen[bytes], timeout_s: float = 60.0
     raise RuntimeError("adhesion serve did not answer /healthz")
 
 
-def _drain(http_port: int, published: int, timeout_s: float) -> float:
-    """Seconds until every published frame has an outcome and the queue is empty."""
+def _wait_log(path: Path, fragment: str, count: int, proc: subprocess.Popen[bytes], timeout_s: float = 120.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while path.read_text(errors="replace").count(fragment) < count:
+        if proc.poll() is not None or time.monotonic() > deadline:
+            raise RuntimeError(f"{count} ingest workers did not start: see {path}")
+        time.sleep(0.3)
+
+
+def _drain(http_port: int, published: int, timeout_s: float, db_path: Path | None = None) -> float:
+    """Seconds until every published frame has an outcome and the queue is empty (with ``db_path``:
+    every worker's outcomes, from the database)."""
     started = time.monotonic()
     while time.monotonic() - started < timeout_s:
         counters, rejected, _ = get_metrics(http_port)
+        if db_path is not None:
+            counted, rejected = database_counters(db_path)
+            counters.update(counted)
         outcomes = sum(counters.get(k, 0) for k in ("accepted", "duplicate", "conflict", "dropped_overload", "failed"))
         if counters.get("ingest_queue_depth", 1) == 0 and outcomes + sum(rejected.values()) >= published:
             return time.monotonic() - started
@@ -307,8 +365,10 @@ def _latencies(published: np.lib.npyio.NpzFile, latency_log: Path, warmup_s: flo
               for v, s, t in zip(published["vehicle"], published["seq"], published["published_ns"], strict=True)}
     start = int(published["published_ns"].min()) if published["published_ns"].size else 0
     out, steady = [], []
-    if latency_log.exists():
-        for line in latency_log.read_text().splitlines():
+    for log in [latency_log, *sorted(latency_log.parent.glob(latency_log.name + ".*"))]:  # serve's, then each child worker's
+        if not log.exists():
+            continue
+        for line in log.read_text().splitlines():
             _fleet, vehicle, boot, seq, committed = line.split("\t")
             put = put_ns.get((vehicle, boot, int(seq)))
             if put is not None:
@@ -331,6 +391,7 @@ def report(o: Outcome) -> None:
     fleet_ms = 1e3 * o.fleet_publish_cpu_s / max(o.published, 1)
     rows = [
         ("vehicles × seconds", f"{o.vehicles} × {o.duration_s:g}"),
+        ("ingest workers (serve's own + children)", o.ingest_workers),
         ("load average before / after (1, 5, 15 min)", " / ".join(" ".join(f"{x:.2f}" for x in load) for load in (o.load_before, o.load_after))
          + f"  ({os.cpu_count()} cores)"),
         ("frames published", o.published),
@@ -338,6 +399,7 @@ def report(o: Outcome) -> None:
         ("  accepted (stored)", int(c.get("accepted", 0))),
         ("  ledger rows", o.ledger_rows),
         ("  duplicate / conflict", f"{int(c.get('duplicate', 0))} / {int(c.get('conflict', 0))}"),
+        *((("  duplicates replayed between workers (not counted)", int(c["replayed_duplicate"])),) if "replayed_duplicate" in c else ()),
         ("  rejected, by reason", json.dumps({r: n for r, n in o.rejected.items() if n}) if any(o.rejected.values()) else "0"),
         ("  dropped on overload", int(c.get("dropped_overload", 0))),
         ("  failed (transaction)", int(c.get("failed", 0))),
@@ -352,6 +414,10 @@ def report(o: Outcome) -> None:
         ("cores while publishing: serve / its busiest thread",
          f"{o.publish_cpu_s.get('serve', 0) / wall:.2f} / {o.publish_cpu_s.get('serve busiest thread', 0) / wall:.2f}"),
         ("serve CPU per published frame", f"{1e3 * o.publish_cpu_s.get('serve', 0) / max(o.published, 1):.2f} ms"),
+        *((f"{name}: cores while publishing, CPU per frame", f"{cpu / wall:.2f}, {1e3 * cpu / max(o.published, 1):.2f} ms")
+          for name, cpu in o.publish_cpu_s.items() if name.startswith("worker ")),
+        ("ingest CPU per published frame, all workers",
+         f"{1e3 * sum(v for k, v in o.publish_cpu_s.items() if k == 'serve' or k.startswith('worker ')) / max(o.published, 1):.2f} ms"),
         ("fleet: cores while publishing, CPU per frame", f"{o.fleet_publish_cpu_s / wall:.2f}, {fleet_ms:.2f} ms"),
         ("fleet share of the CPU used while publishing", f"{100 * o.fleet_publish_cpu_s / max(o.fleet_publish_cpu_s + o.publish_cpu_s.get('serve', 0), 1e-9):.0f} %"),
         ("CPU whole runs serve / fleet (s, start-up included)", f"{o.cpu_s.get('serve', 0):.1f} / {o.cpu_s.get('fleet', 0):.1f}"),
@@ -377,6 +443,7 @@ def main() -> int:
     parser.add_argument("--drain-timeout", type=float, default=300.0)
     parser.add_argument("--warmup", type=float, default=30.0, help="seconds at the start left out of the second latency figure")
     parser.add_argument("--keep", type=Path, default=None, metavar="DIR", help="keep the database and logs here")
+    parser.add_argument("--ingest-workers", type=int, default=1, metavar="N", help="serve --ingest-workers N (default 1)")
     args = parser.parse_args()
     try:
         counts = [int(n) for n in args.sweep.split(",")] if args.sweep else [args.vehicles]
@@ -387,7 +454,8 @@ def main() -> int:
     warm_cache()  # the fleet's runs are simulated here, once, not while the clock runs
     best = None
     for n in counts:
-        outcome = run_once(n, args.duration, keep=args.keep / str(n) if args.keep else None, drain_timeout_s=args.drain_timeout, warmup_s=args.warmup)
+        outcome = run_once(n, args.duration, keep=args.keep / str(n) if args.keep else None, drain_timeout_s=args.drain_timeout, warmup_s=args.warmup,
+                           ingest_workers=args.ingest_workers)
         report(outcome)
         if not outcome.holds:
             break

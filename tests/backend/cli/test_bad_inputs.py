@@ -170,7 +170,8 @@ def _cases() -> dict[str, Case]:
                  ("--vehicles", "1", "--duration", "nan"), ("--vehicles", "1", "--connect", "not an endpoint"),
                  ("--vehicles", "1", "--fleet", "a/b")):
         cases[f"fleet-{'_'.join(a.strip('-') for a in args)}"] = Case(("fleet", *args))
-    for args in (("--port", "70000"), ("--port", "-1"), ("--port", "http"), ("--demo-fleet", "-2")):
+    for args in (("--port", "70000"), ("--port", "-1"), ("--port", "http"), ("--demo-fleet", "-2"), ("--ingest-workers", "0"),
+                 ("--ingest-workers", "65"), ("--ingest-workers", "two")):
         cases[f"serve-{'_'.join(a.strip('-') for a in args)}"] = Case(("serve", *args))
     cases["ingest-bad-key-expr"] = Case(("ingest", "--key-expr", "adhesion/v1/**/**/imu/$*"))
     for args in (("create", "--name", "x", "--scope", "read"), ("create", "--name", "x", "--scope", "bogus"),

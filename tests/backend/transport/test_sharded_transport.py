@@ -12,7 +12,7 @@ import pytest
 from backend.codec import alive_key, frame_key
 from backend.transport.base import LivelinessChange, Sample
 from backend.transport.memory import MemoryNetwork, MemoryTransport
-from backend.transport.sharded import ShardedTransport, _Ring, peek_frame_id, rendezvous_owner, unit_of, worker_key
+from backend.transport.sharded import REMOVAL_CONFIRMATIONS, ShardedTransport, _Ring, peek_frame_id, rendezvous_owner, unit_of, worker_key
 
 from .contract import wait_for
 
@@ -257,5 +257,28 @@ def test_a_membership_query_repairs_the_view_only_when_two_in_a_row_agree() -> N
         assert a.transport.members() == {"a"}  # noted, not yet repaired
         a.transport._reconcile()
         assert a.transport.members() == {"a", "b"}
+    finally:
+        a.stop(), b.stop()
+
+
+def test_a_member_missing_from_queries_is_dropped_only_after_several_in_a_row() -> None:
+    """A query under load that misses a live worker's token must not take its vehicles at once."""
+    network, ledger = MemoryNetwork(), Ledger()
+    a, b = Worker(network, ledger, "a"), Worker(network, ledger, "b")
+    try:
+        assert wait_for(lambda: a.transport.members() == {"a", "b"})
+        real_alive = a.transport.upstream.alive
+        a.transport.upstream.alive = lambda key_expr, *args, **kwargs: [k for k in real_alive(key_expr) if not k.endswith("/b")]
+        for _ in range(REMOVAL_CONFIRMATIONS - 1):
+            a.transport._reconcile()
+            assert a.transport.members() == {"a", "b"}  # noted, not yet convincing
+        a.transport.upstream.alive = real_alive
+        a.transport._reconcile()  # b answers again: the count starts over
+        a.transport.upstream.alive = lambda key_expr, *args, **kwargs: [k for k in real_alive(key_expr) if not k.endswith("/b")]
+        for _ in range(REMOVAL_CONFIRMATIONS - 1):
+            a.transport._reconcile()
+        assert a.transport.members() == {"a", "b"}
+        a.transport._reconcile()
+        assert a.transport.members() == {"a"}  # missing in REMOVAL_CONFIRMATIONS queries in a row: repaired
     finally:
         a.stop(), b.stop()
