@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -24,6 +25,21 @@ FRONTEND_DIR = Path(__file__).resolve().parents[2] / "frontend"
 PLOTLY_JS = Path(plotly.__file__).resolve().parent / "package_data" / "plotly.min.js"
 
 
+_FROZEN = False
+
+
+def _freeze_start_up_objects() -> None:
+    """Move what start-up built (modules, the app, its routes and models) out of the collector's
+    generations, once per process: a full collection walks every tracked object, and a national
+    map's 40 000 new rows trigger one (seen as ≈ 50 ms swings of a request's time,
+    docs/scale_out.md). Garbage is collected first so that none is kept frozen."""
+    global _FROZEN
+    if not _FROZEN:
+        _FROZEN = True
+        gc.collect()
+        gc.freeze()
+
+
 def create_app(settings: Settings, *, bind_host: str | None = None) -> FastAPI:
     """Build the app for ``settings``; the engine is created here and disposed on shutdown.
 
@@ -33,6 +49,7 @@ def create_app(settings: Settings, *, bind_host: str | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
+        _freeze_start_up_objects()
         yield
         engine.dispose()
 

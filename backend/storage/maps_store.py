@@ -13,7 +13,7 @@ from sqlalchemy import Text, and_, case, cast, func, or_, select
 from sqlalchemy.orm import Session
 
 from backend.storage import bulk_rows, histogram, rollup_cumulative
-from backend.storage.models import Estimate, Pass, Segment, SegmentDayRollup, Vehicle
+from backend.storage.models import Estimate, NetworkVersion, Pass, Segment, SegmentDayRollup, Vehicle
 
 BASELINE_YEARS = 5
 BASELINE_HALF_WIDTH_DAYS = 10  # "this time of year": ±10 days around the date, in earlier years
@@ -44,6 +44,51 @@ class SegmentView(NamedTuple):
 _SEGMENT_COLUMNS = (Segment.segment_id, Segment.line_id, Segment.from_m, Segment.to_m, cast(Segment.geometry, Text))
 _IN_LIST_LIMIT = 1000  # more ids than this: read every segment rather than bind a huge IN list
 
+SegmentTuple = tuple[str, str, float, float, str]  # segment_id, line_id, from_m, to_m, geometry_json
+
+
+class Network(NamedTuple):
+    """Every segment (retired ones too), as read at one ``network_version`` token."""
+
+    token: int
+    segments: list[SegmentTuple]  # in the database's order of ix_segments_line_from
+    python_order: list[SegmentTuple]  # the same, stably sorted by (line_id, from_m) in Python
+
+
+# By token: the segments of the last few networks seen (several databases in one process: tests).
+# The same tuples every request, so the routes' per-segment caches hit by identity.
+_NETWORKS: dict[int, Network] = {}
+_NETWORKS_LIMIT = 4
+_TOKEN = select(NetworkVersion.token).where(NetworkVersion.id == 1).scalar_subquery()
+
+
+def network(session: Session) -> Network | None:
+    """Every segment, read once per process and ``network_version`` token (migration 0007: the
+    token changes with every write to ``segments``); None on a database without the token row
+    (callers read the segments themselves).
+
+    Reading 20 000 segments with their geometry, only to find the routes' cached parts by them,
+    was a third of the national daily map's fetch (docs/scale_out.md, national scale); checking
+    the token is one row. On a miss the token and the segments come from one statement (one
+    snapshot): segments written meanwhile cannot be kept under the older token.
+    """
+    token = bulk_rows.fetch_all(session, select(_TOKEN))[0][0]
+    if token is None:
+        return None
+    cached = _NETWORKS.get(token)
+    if cached is not None:
+        return cached
+    rows = bulk_rows.fetch_all(session, select(_TOKEN, *_SEGMENT_COLUMNS).order_by(Segment.line_id, Segment.from_m))
+    if not rows:
+        return Network(token, [], [])
+    token = rows[0][0]
+    segments: list[SegmentTuple] = [row[1:] for row in rows]
+    entry = Network(token, segments, sorted(segments, key=lambda row: (row[1], row[2])))
+    if len(_NETWORKS) >= _NETWORKS_LIMIT:
+        _NETWORKS.clear()
+    _NETWORKS[token] = entry
+    return entry
+
 
 class DailyRow(NamedTuple):
     segment: Segment | SegmentView
@@ -62,7 +107,7 @@ class DayParts(NamedTuple):
     """One day's map before it is put together: what :func:`daily` joins into rows, for callers
     that write 20 000 rows out without building them (the GeoJSON route)."""
 
-    segments: list[tuple[str, str, float, float, str]]  # segment_id, line_id, from_m, to_m, geometry_json; map order
+    segments: list[SegmentTuple]  # map order
     stats: dict[str, tuple[str, float, float, float, int, int, int, int]]  # segment_id, mu_min, mu_p10, mu_median, n_obs, n_passes, n_vehicles, low_hours
     baseline: dict[str, tuple[int, int]]  # baseline_counts()
 
@@ -98,10 +143,15 @@ def daily_parts(session: Session, day: dt.date, direction: str, threshold: float
     ))}
     if not stats:
         return DayParts([], {}, {})
-    query = select(*_SEGMENT_COLUMNS).order_by(Segment.line_id, Segment.from_m)
-    if len(stats) <= _IN_LIST_LIMIT:
-        query = query.where(Segment.segment_id.in_(list(stats)))
-    return DayParts(bulk_rows.fetch_all(session, query), stats, baseline_counts(session, day, direction, threshold))  # type: ignore[arg-type]
+    known = network(session)
+    if known is not None:
+        segments = known.segments
+    else:
+        query = select(*_SEGMENT_COLUMNS).order_by(Segment.line_id, Segment.from_m)
+        if len(stats) <= _IN_LIST_LIMIT:
+            query = query.where(Segment.segment_id.in_(list(stats)))
+        segments = bulk_rows.fetch_all(session, query)  # type: ignore[assignment]
+    return DayParts(segments, stats, baseline_counts(session, day, direction, threshold))
 
 
 @lru_cache(maxsize=4096)
@@ -230,12 +280,16 @@ def _season_parts(session: Session, ids: list[str], days_observed: np.ndarray, d
     ``ix_segments_line_from``, the sort is a single pass whatever the collation (ties, i.e. two
     segments starting at the same chainage of a line, stay in the database's order). No object
     per row but the driver's: each one is work for the garbage collector too."""
-    query = select(*_SEGMENT_COLUMNS).order_by(Segment.line_id, Segment.from_m)
-    if len(ids) <= _IN_LIST_LIMIT:
-        query = query.where(Segment.segment_id.in_(ids))
     index = {segment_id: i for i, segment_id in enumerate(ids)}
-    segments = [row for row in bulk_rows.fetch_all(session, query) if row[0] in index]
-    segments.sort(key=lambda row: (row[1], row[2]))
+    known = network(session)
+    if known is not None:  # already sorted: a stable sort of a filtered list is the filtered sorted list
+        segments = [row for row in known.python_order if row[0] in index]
+    else:
+        query = select(*_SEGMENT_COLUMNS).order_by(Segment.line_id, Segment.from_m)
+        if len(ids) <= _IN_LIST_LIMIT:
+            query = query.where(Segment.segment_id.in_(ids))
+        segments = [row for row in bulk_rows.fetch_all(session, query) if row[0] in index]
+        segments.sort(key=lambda row: (row[1], row[2]))
     return SeasonParts(segments, index, days_observed.tolist(), days_low.tolist(), p10.tolist())  # type: ignore[arg-type]
 
 

@@ -66,6 +66,19 @@ class Segment(Base):
     __table_args__ = (Index("ix_segments_line_from", "line_id", "from_m"),)
 
 
+class NetworkVersion(Base):
+    """One row whose ``token`` is redrawn at random by triggers on every statement that changes
+    ``segments`` (migration 0007): whatever writes them (``network import``, ``COPY``, a manual
+    fix). A process may keep the segments it read while the token stays the same
+    (``maps_store.network_segments``); random rather than a counter, so that another database,
+    or one dropped and recreated, does not repeat a token."""
+
+    __tablename__ = "network_version"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    token: Mapped[int] = mapped_column(BigInteger)
+
+
 class Vehicle(Base):
     """An instrumented vehicle, keyed by (fleet, vehicle_id), with counters over every worker."""
 

@@ -12,21 +12,27 @@ them): tests/backend/api/test_maps_geojson_body.py.
 from __future__ import annotations
 
 import datetime as dt
+import gc
 import json
 import math
-from collections.abc import Callable, Iterable
+import threading
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from functools import lru_cache
 from typing import Annotated, Any
 
+import numpy as np
 from fastapi import APIRouter, HTTPException, Query, Response
+from sqlalchemy.orm import Session
 
 from backend.api.deps import SessionDep, SettingsDep
 from backend.api.params import DirectionParam, local_days, rollup_direction
+from backend.core.config import Settings
 from backend.network.chainage import format_miles_chains
 from backend.storage import hourly_map, maps_store
 from backend.storage.maps_store import EXPECTED_LOW_FRACTION
 from backend.storage.models import Segment
-from estimator.estimation.bands import band_of
+from estimator.estimation.bands import BANDS, band_of
 
 router = APIRouter(prefix="/api/v1/adhesion", tags=["adhesion maps"])
 
@@ -105,6 +111,37 @@ def collection(header: dict[str, Any], features: Iterable[str]) -> Response:
     return Response(f'{head[:-1]},"features":[{",".join(features)}]}}'.encode(), media_type="application/json")
 
 
+_PAUSES = 0  # maps being built now, in any thread
+_PAUSE_LOCK = threading.Lock()
+_PAUSED_STATE = [True]  # whether the collector was enabled when the first current pause began
+
+
+@contextmanager
+def collector_paused() -> Iterator[None]:
+    """No automatic garbage collection while a national map is built (the collector is enabled
+    again when the last map being built is done, if it was enabled before the first).
+
+    A map holds 20–40 000 fresh rows until its body is written; the collections their allocation
+    triggers find them all alive, move them to the older generations, and every other request
+    set off a full collection of the whole heap: 75–80 ms of a 130 ms request, measured on the
+    national benchmark (tests/bench/bench_rollups_scale.py). Deferred to the end, they find the
+    rows gone. Nothing here makes reference cycles; those other threads make meanwhile wait for
+    the next collection."""
+    global _PAUSES
+    with _PAUSE_LOCK:
+        if _PAUSES == 0:
+            _PAUSED_STATE[0] = gc.isenabled()
+            gc.disable()
+        _PAUSES += 1
+    try:
+        yield
+    finally:
+        with _PAUSE_LOCK:
+            _PAUSES -= 1
+            if _PAUSES == 0 and _PAUSED_STATE[0]:
+                gc.enable()
+
+
 def status(p10: float, threshold: float, baseline_days: int, baseline_low: int) -> str:
     """Good / Expected / Reportable, as the GB Rule Book's driver reports say it."""
     if p10 >= threshold:
@@ -126,6 +163,11 @@ def daily(
         day = dt.date.fromisoformat(date)
     except ValueError:
         raise HTTPException(422, f"date must be a calendar date, got {date!r}") from None
+    with collector_paused():
+        return _daily_map(session, settings, day, direction, hour)
+
+
+def _daily_map(session: Session, settings: Settings, day: dt.date, direction: DirectionParam | None, hour: int | None) -> Response:
     threshold = settings.low_adhesion_threshold
     if hour is None:
         features = _day_features(maps_store.daily_parts(session, day, rollup_direction(direction), threshold), threshold)
@@ -148,39 +190,77 @@ def _daily_feature(head: str, mu_min: float, mu_p10: float, mu_median: float, n_
 
 
 def _day_features(parts: maps_store.DayParts, threshold: float) -> list[str]:
-    """The whole day's features straight from the store's columns: no row objects, and one
-    f-string per feature with its names bound locally (20 000 rows objects and per-value helper
-    calls cost as much as the rest of the request)."""
-    out: list[str] = []
-    append, stats_get, baseline_get, head_get, hours, band = out.append, parts.stats.get, parts.baseline.get, _HEADS.get, _hours_json, _band
-    fixed4 = _fixed4
-    none = (0, 0)
+    """The whole day's features straight from the store's columns: no row objects, the numbers
+    formatted column by column (:func:`_fixed4_texts`, :func:`_band_texts`), and one f-string per
+    feature with its names bound locally (20 000 row objects and per-value helper calls cost as
+    much as the rest of the request)."""
+    stats_get = parts.stats.get
+    segments, rows = [], []
     for segment in parts.segments:
         row = stats_get(segment[0])
-        if row is None:
-            continue
+        if row is not None:
+            segments.append(segment)
+            rows.append(row)
+    if not rows:
+        return []
+    _, mu_min, p10, median, n_obs, n_passes, n_vehicles, low_hours = zip(*rows)
+    p10_values = np.array(p10, dtype=np.float64)
+    columns = (_fixed4_texts(np.array(mu_min, dtype=np.float64)), _fixed4_texts(p10_values),
+               _fixed4_texts(np.array(median, dtype=np.float64)), _band_texts(p10_values))
+    out: list[str] = []
+    append, baseline_get, head_get, hours, none = out.append, parts.baseline.get, _HEADS.get, _hours_json, (0, 0)
+    # The same text as _daily_feature() (tests/backend/api/test_maps_geojson_body.py).
+    for segment, a, b, c, band, p, obs, passes, vehicles, mask in zip(segments, *columns, p10, n_obs, n_passes, n_vehicles, low_hours):
         days, low = baseline_get(segment[0], none)
-        _, mu_min, p10, median, n_obs, n_passes, n_vehicles, low_hours = row
-        head = head_get(segment) or _cached_head(segment)
-        if not (0.0 <= mu_min < _PLAIN and 0.0 <= p10 < _PLAIN and 0.0 <= median < _PLAIN):  # NaN, ±inf, < 0, huge
-            append(_daily_feature(head, mu_min, p10, median, n_obs, n_passes, n_vehicles, hours(low_hours), threshold, days, low))
-            continue
-        # The same text as _daily_feature() (tests/backend/api/test_maps_geojson_body.py).
-        append(f'{head},"mu_min":{fixed4(mu_min)},"mu_p10":{fixed4(p10)},"mu_median":{fixed4(median)},'
-               f'"n_obs":{n_obs},"n_passes":{n_passes},"n_vehicles":{n_vehicles},"band":{band(p10)},"low_hours":{hours(low_hours)},'
-               f'"status":"{status(p10, threshold, days, low)}","baseline_days_observed":{days},"baseline_days_low":{low}}}}}')
+        append(f'{head_get(segment) or _cached_head(segment)},"mu_min":{a},"mu_p10":{b},"mu_median":{c},'
+               f'"n_obs":{obs},"n_passes":{passes},"n_vehicles":{vehicles},"band":{band},"low_hours":{hours(mask)},'
+               f'"status":"{status(p, threshold, days, low)}","baseline_days_observed":{days},"baseline_days_low":{low}}}}}')
     return out
 
 
-_PLAIN = 1e9  # below this 4 decimals are at most 13 significant digits: the decimal is the shortest repr
+_TABLE_MAX = 20_000  # μ up to 2 from the table below; anything else (NaN, ±inf, < 0, larger) one by one
 
 
 def _fixed4(value: float) -> str:
-    """``repr(round(value, 4))`` for 0 ≤ value < 1e9, at half the cost (both are the correctly
-    rounded decimal of the same dtoa call; repr then drops the trailing zeros): 60 000 values
-    per national map."""
+    """``repr(round(value, 4))`` for 0 ≤ value < 1e9 (both are the correctly rounded decimal of
+    the same dtoa call; repr then drops the trailing zeros)."""
     text = f"{value:.4f}".rstrip("0")
     return text + "0" if text[-1] == "." else text
+
+
+_FIXED4 = [_fixed4(k / 1e4) for k in range(_TABLE_MAX + 1)]  # "0.0", "0.0001", …, "2.0"
+
+
+def _fixed4_texts(values: np.ndarray) -> list[str]:
+    """``_number(round(v, 4))`` of each value: 60 000 values per national map, looked up by
+    ``k = rint(v × 10⁴)`` in a table of the texts of k / 10⁴.
+
+    The product is within 2⁻³⁶ of the exact v × 10⁴ for v < 2, so its nearest integer is the
+    correctly rounded one unless the fraction is within 10⁻⁶ of one half: those values, negative
+    ones (-0.0 is written "-0.0"), NaN, infinities and values over 2 take the exact path.
+    """
+    scaled = values * 1e4
+    nearest = np.rint(scaled)
+    with np.errstate(invalid="ignore"):
+        table = (nearest >= 0.0) & (nearest <= _TABLE_MAX) & ~np.signbit(values) & (np.abs(scaled - np.floor(scaled) - 0.5) > 1e-6)
+    texts_of = _FIXED4
+    if table.all():
+        return [texts_of[k] for k in nearest.astype(np.int64).tolist()]
+    keys = np.where(table, nearest, 0.0).astype(np.int64).tolist()
+    return [texts_of[k] if plain else _number(round(v, 4)) for k, plain, v in zip(keys, table.tolist(), values.tolist())]
+
+
+_BAND_BOUNDS = np.array([lower for lower, _ in reversed(BANDS[:-1])])  # ascending: 0.03, 0.05, 0.08, 0.10, 0.15
+_BAND_TEXTS = [_string(name) for _, name in reversed(BANDS)]  # "extreme" below 0.03 … "excellent" from 0.15
+
+
+def _band_texts(values: np.ndarray) -> list[str]:
+    """:func:`_band` of each value: how many lower bounds it reaches, "null" when not finite."""
+    reached = np.searchsorted(_BAND_BOUNDS, values, side="right").tolist()
+    texts = _BAND_TEXTS
+    if np.isfinite(values).all():
+        return [texts[k] for k in reached]
+    return [texts[k] if finite else "null" for k, finite in zip(reached, np.isfinite(values).tolist())]
 
 
 @lru_cache(maxsize=4096)
@@ -202,14 +282,29 @@ def seasonal(
 ) -> Response:
     first, last = local_days(start, stop, settings.zone)
     threshold = settings.low_adhesion_threshold
-    parts = maps_store.seasonal_parts(session, first, last, rollup_direction(direction), threshold)
-    index, days_observed, days_low, mu_p10 = parts.index, parts.days_observed, parts.days_low, parts.mu_p10
+    with collector_paused():
+        features = _season_features(maps_store.seasonal_parts(session, first, last, rollup_direction(direction), threshold))
+        return collection({"from": first.isoformat(), "to": last.isoformat(), "timezone": settings.timezone,
+                           "direction": direction.value if direction else "both", "low_threshold": threshold}, features)
+
+
+def _season_features(parts: maps_store.SeasonParts) -> list[str]:
+    """The seasonal map's features, numbers formatted column by column as the daily map's."""
+    if not parts.segments:
+        return []
+    index = parts.index
+    order = [index[segment[0]] for segment in parts.segments]
+    days_observed = np.array(parts.days_observed, dtype=np.int64)[order]
+    days_low = np.array(parts.days_low, dtype=np.int64)[order]
+    p10 = np.array(parts.mu_p10, dtype=np.float64)[order]
+    if (days_observed > 0).all():
+        fractions = _fixed4_texts(days_low / days_observed)  # int / int as Python divides them: both exact doubles, one division
+    else:  # no day observed: Python's division raised, as it did before
+        fractions = [_number(round(low / days, 4)) for low, days in zip(days_low.tolist(), days_observed.tolist())]
     features = []
-    head_get = _HEADS.get
-    for segment in parts.segments:
-        i = index[segment[0]]
-        days, low, p10 = days_observed[i], days_low[i], mu_p10[i]
-        features.append(f'{head_get(segment) or _cached_head(segment)},"days_observed":{days},"days_low":{low},'
-                        f'"low_fraction":{_number(round(low / days, 4))},"mu_p10":{_number(round(p10, 4))},"band":{_band(p10)}}}}}')
-    return collection({"from": first.isoformat(), "to": last.isoformat(), "timezone": settings.timezone,
-                       "direction": direction.value if direction else "both", "low_threshold": threshold}, features)
+    append, head_get = features.append, _HEADS.get
+    for segment, days, low, fraction, mu, band in zip(parts.segments, days_observed.tolist(), days_low.tolist(), fractions,
+                                                      _fixed4_texts(p10), _band_texts(p10)):
+        append(f'{head_get(segment) or _cached_head(segment)},"days_observed":{days},"days_low":{low},'
+               f'"low_fraction":{fraction},"mu_p10":{mu},"band":{band}}}}}')
+    return features
