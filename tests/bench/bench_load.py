@@ -3,7 +3,8 @@
     .venv/bin/python -m tests.bench.bench_load --vehicles 200 --duration 300 [--ingest-workers 2]
     .venv/bin/python -m tests.bench.bench_load --sweep 20,40,60 --duration 60
 
-Starts ``adhesion serve`` in a subprocess (SQLite file in a temporary directory, the demo network
+Starts ``adhesion serve`` in a subprocess (SQLite file in a temporary directory, or with
+``--database postgresql`` a private database on the local server, dropped afterwards; the demo network
 imported, the embedded Zenoh router on a free loopback port) and ``adhesion fleet --prerecorded``
 with N vehicles for D seconds (one 200 Hz, 10-channel frame per vehicle per second; the runs it
 replays are simulated once, before the clock starts, and cached). When the fleet has stopped
@@ -37,27 +38,33 @@ import json
 import os
 import signal
 import socket
-import sqlite3
 import subprocess
 import sys
 import tempfile
 import threading
 import time
 import urllib.request
+import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from zoneinfo import ZoneInfo
 
 import numpy as np
+from sqlalchemy import create_engine, text
+from sqlalchemy.engine import make_url
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from backend.fleet.prerecorded import prerecord  # noqa: E402
 from backend.network.files import read_network_file  # noqa: E402
+from backend.storage.db import make_engine  # noqa: E402
 
 P99_LIMIT_S = 2.0
+POSTGRES_ADMIN_URL = os.environ.get("ADHESION_TEST_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/postgres")
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
 
 
@@ -94,6 +101,7 @@ class Outcome:
     load_after: tuple[float, float, float] = (0.0, 0.0, 0.0)
     affinity: dict[str, str] = field(default_factory=dict)
     ingest_workers: int = 1
+    database: str = "sqlite"
 
     @property
     def accounted(self) -> int:
@@ -228,7 +236,7 @@ def prepare(workdir: Path, env: dict[str, str]) -> None:
         subprocess.run(adhesion(*args), env=env, cwd=workdir, check=True, stdout=subprocess.DEVNULL)
 
 
-def database_counters(db_path: Path) -> tuple[dict[str, float], dict[str, int]]:
+def database_counters(url: str) -> tuple[dict[str, float], dict[str, int]]:
     """Frame outcomes over every worker, from the database (as /metrics names them).
 
     Stored frames are the ledger's rows (each frame once, whichever worker stored it). A frame
@@ -236,11 +244,15 @@ def database_counters(db_path: Path) -> tuple[dict[str, float], dict[str, int]]:
     other: those duplicates are replays between workers, not frames the fleet sent twice, so
     they are shown (``replayed_duplicate``) but not added to the frames accounted for.
     """
-    with sqlite3.connect(f"file:{db_path}?mode=ro", uri=True, timeout=30) as db:
-        stored = db.execute("SELECT count(*) FROM frame_ledger").fetchone()[0]
-        duplicate, conflict = db.execute("SELECT coalesce(sum(frames_duplicate), 0), coalesce(sum(frames_conflict), 0) FROM vehicles").fetchone()
-        rejected = dict(db.execute("SELECT reason, sum(count) FROM vehicle_rejections GROUP BY reason").fetchall())
-    return ({"accepted": stored, "duplicate": 0, "replayed_duplicate": duplicate, "conflict": conflict},
+    engine = make_engine(url)
+    try:
+        with engine.connect() as db:
+            stored = db.scalar(text("SELECT count(*) FROM frame_ledger"))
+            duplicate, conflict = db.execute(text("SELECT coalesce(sum(frames_duplicate), 0), coalesce(sum(frames_conflict), 0) FROM vehicles")).one()
+            rejected = dict(db.execute(text("SELECT reason, sum(count) FROM vehicle_rejections GROUP BY reason")).all())
+    finally:
+        engine.dispose()
+    return ({"accepted": int(stored), "duplicate": 0, "replayed_duplicate": int(duplicate), "conflict": int(conflict)},
             {r: int(n) for r, n in rejected.items()})
 
 
@@ -260,15 +272,24 @@ def children_of(pid: int, expected: int, timeout_s: float = 60.0) -> list[int]:
 
 
 def run_once(vehicles: int, duration_s: float, *, keep: Path | None, drain_timeout_s: float, warmup_s: float,
-             ingest_workers: int = 1) -> Outcome:
+             ingest_workers: int = 1, database: str = "sqlite") -> Outcome:
+    with private_database(database) as database_url:
+        outcome = _run_once(vehicles, duration_s, keep=keep, drain_timeout_s=drain_timeout_s, warmup_s=warmup_s,
+                            ingest_workers=ingest_workers, database_url=database_url)
+    outcome.database = database
+    return outcome
+
+
+def _run_once(vehicles: int, duration_s: float, *, keep: Path | None, drain_timeout_s: float, warmup_s: float,
+              ingest_workers: int, database_url: str | None) -> Outcome:
     outcome = Outcome(vehicles, duration_s, warmup_s=warmup_s, ingest_workers=ingest_workers)
     with tempfile.TemporaryDirectory(prefix="bench-load-") as tmp:
         workdir = keep or Path(tmp)
         workdir.mkdir(parents=True, exist_ok=True)
         zenoh_port, http_port = free_port(), free_port()
         endpoint = f"tcp/127.0.0.1:{zenoh_port}"
-        db_path = workdir / "adhesion.db"
-        env = {**os.environ, "ADHESION_DATABASE_URL": f"sqlite:///{db_path}", "ADHESION_ZENOH_LISTEN": endpoint,
+        url = database_url or f"sqlite:///{workdir / 'adhesion.db'}"
+        env = {**os.environ, "ADHESION_DATABASE_URL": url, "ADHESION_ZENOH_LISTEN": endpoint,
                "PYTHONPATH": str(ROOT)}
         prepare(workdir, env)
         latency_log, publish_log = workdir / "latency.tsv", workdir / "published.npz"
@@ -300,21 +321,43 @@ def run_once(vehicles: int, duration_s: float, *, keep: Path | None, drain_timeo
                     outcome.publish_wall_s, cpu, busiest = sampler.window(int(put.min()), int(put.max()))
                     outcome.publish_cpu_s = {"serve": cpu["serve"], "serve busiest thread": busiest, "fleet (sampled)": cpu.get("fleet", 0.0),
                                              **{name: cpu.get(name, 0.0) for name in workers}}
-                outcome.drain_s = _drain(http_port, outcome.published, drain_timeout_s, db_path if ingest_workers > 1 else None)
+                outcome.drain_s = _drain(http_port, outcome.published, drain_timeout_s, url if ingest_workers > 1 else None)
                 outcome.wall_s = time.monotonic() - started
                 outcome.counters, outcome.rejected, outcome.stages = get_metrics(http_port)
                 if ingest_workers > 1:  # serve's /metrics holds its own share: count every worker's from the database
-                    counted, outcome.rejected = database_counters(db_path)
+                    counted, outcome.rejected = database_counters(url)
                     outcome.counters.update(counted)
                 outcome.load_after = os.getloadavg()
             finally:
                 serve.send_signal(signal.SIGINT)  # uvicorn stops, then ingest stores what is queued
                 outcome.cpu_s["serve"] = wait_cpu(serve, 120)
         outcome.latency_s, outcome.steady_latency_s = _latencies(published, latency_log, warmup_s)
-        with sqlite3.connect(f"file:{db_path}?mode=ro", uri=True) as db:
-            outcome.ledger_rows = db.execute("SELECT count(*) FROM frame_ledger").fetchone()[0]
-            outcome.estimates_rows = db.execute("SELECT count(*) FROM estimates").fetchone()[0]
+        engine = make_engine(url)
+        try:
+            with engine.connect() as db:
+                outcome.ledger_rows = db.scalar(text("SELECT count(*) FROM frame_ledger"))
+                outcome.estimates_rows = db.scalar(text("SELECT count(*) FROM estimates"))
+        finally:
+            engine.dispose()
     return outcome
+
+
+@contextmanager
+def private_database(kind: str) -> Iterator[str | None]:
+    """None for SQLite (a file in the run's directory); a fresh PostgreSQL database, dropped afterwards."""
+    if kind == "sqlite":
+        yield None
+        return
+    name = f"bench_load_{uuid.uuid4().hex[:8]}"
+    admin = create_engine(POSTGRES_ADMIN_URL, isolation_level="AUTOCOMMIT")
+    with admin.connect() as connection:
+        connection.execute(text(f'CREATE DATABASE "{name}"'))
+    try:
+        yield make_url(POSTGRES_ADMIN_URL).set(database=name).render_as_string(hide_password=False)
+    finally:
+        with admin.connect() as connection:
+            connection.execute(text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
+        admin.dispose()
 
 
 def _wait_http(port: int, proc: subprocess.Popen[bytes], timeout_s: float = 60.0) -> None:
@@ -338,14 +381,14 @@ def _wait_log(path: Path, fragment: str, count: int, proc: subprocess.Popen[byte
         time.sleep(0.3)
 
 
-def _drain(http_port: int, published: int, timeout_s: float, db_path: Path | None = None) -> float:
-    """Seconds until every published frame has an outcome and the queue is empty (with ``db_path``:
+def _drain(http_port: int, published: int, timeout_s: float, url: str | None = None) -> float:
+    """Seconds until every published frame has an outcome and the queue is empty (with ``url``:
     every worker's outcomes, from the database)."""
     started = time.monotonic()
     while time.monotonic() - started < timeout_s:
         counters, rejected, _ = get_metrics(http_port)
-        if db_path is not None:
-            counted, rejected = database_counters(db_path)
+        if url is not None:
+            counted, rejected = database_counters(url)
             counters.update(counted)
         outcomes = sum(counters.get(k, 0) for k in ("accepted", "duplicate", "conflict", "dropped_overload", "failed"))
         if counters.get("ingest_queue_depth", 1) == 0 and outcomes + sum(rejected.values()) >= published:
@@ -391,7 +434,7 @@ def report(o: Outcome) -> None:
     fleet_ms = 1e3 * o.fleet_publish_cpu_s / max(o.published, 1)
     rows = [
         ("vehicles × seconds", f"{o.vehicles} × {o.duration_s:g}"),
-        ("ingest workers (serve's own + children)", o.ingest_workers),
+        ("ingest workers (serve's own + children), database", f"{o.ingest_workers}, {o.database}"),
         ("load average before / after (1, 5, 15 min)", " / ".join(" ".join(f"{x:.2f}" for x in load) for load in (o.load_before, o.load_after))
          + f"  ({os.cpu_count()} cores)"),
         ("frames published", o.published),
@@ -444,6 +487,8 @@ def main() -> int:
     parser.add_argument("--warmup", type=float, default=30.0, help="seconds at the start left out of the second latency figure")
     parser.add_argument("--keep", type=Path, default=None, metavar="DIR", help="keep the database and logs here")
     parser.add_argument("--ingest-workers", type=int, default=1, metavar="N", help="serve --ingest-workers N (default 1)")
+    parser.add_argument("--database", choices=("sqlite", "postgresql"), default="sqlite",
+                        help="SQLite in the run's directory, or a private database on the local PostgreSQL (ADHESION_TEST_POSTGRES_URL)")
     args = parser.parse_args()
     try:
         counts = [int(n) for n in args.sweep.split(",")] if args.sweep else [args.vehicles]
@@ -455,7 +500,7 @@ def main() -> int:
     best = None
     for n in counts:
         outcome = run_once(n, args.duration, keep=args.keep / str(n) if args.keep else None, drain_timeout_s=args.drain_timeout, warmup_s=args.warmup,
-                           ingest_workers=args.ingest_workers)
+                           ingest_workers=args.ingest_workers, database=args.database)
         report(outcome)
         if not outcome.holds:
             break
