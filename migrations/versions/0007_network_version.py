@@ -12,7 +12,7 @@ Downgrade drops the triggers and the table; ``segments`` is not touched either w
 
 Revision ID: 0007
 Revises: 0006
-Create Date: 2026-12-21 17:30:00
+Create Date: 2026-12-20 17:30:00
 """
 from __future__ import annotations
 
