@@ -90,12 +90,15 @@ def lock_key(segment_id: str, direction: str) -> int:
 
 
 def add_day(session: Session, segment_id: str, direction: str, day: dt.date, counts: npt.NDArray[np.integer],
-            new_day: bool, low_delta: int, threshold: float) -> None:
+            new_day: bool, low_delta: int, threshold: float) -> bool:
     """Add one update of a day row to the running sums of ``day`` and every later day.
 
     ``counts``: the μ histogram just added to the day row; ``new_day``: the day row did not exist
     before (one more day observed); ``low_delta``: how the day's "p10 below threshold" changed
     (-1, 0, +1). Rows counted with another threshold are rebuilt from the day rows instead.
+
+    Returns True when it rebuilt the segment (every direction) from its day rows: those already
+    hold every update written so far, so a caller must not add any of them again.
     """
     _lock(session, segment_id, direction)
     c = SegmentCumulativeRollup
@@ -106,7 +109,7 @@ def add_day(session: Session, segment_id: str, direction: str, day: dt.date, cou
     ).first()
     if previous is not None and previous.low_threshold != threshold:
         rebuild(session, threshold, [segment_id])
-        return
+        return True
     if previous is None:
         start = {"days_observed": 0, "days_low": 0, "low_threshold": threshold, "mu_hist": encode(np.zeros(histogram.N_BINS))}
     else:
@@ -115,19 +118,20 @@ def add_day(session: Session, segment_id: str, direction: str, day: dt.date, cou
     if not existing and not new_day:
         # The day row was written without its running sums (a bulk writer that did not rebuild).
         rebuild(session, threshold, [segment_id])
-        return
+        return True
     if not existing:
         session.execute(insert(c).values(segment_id=segment_id, direction=direction, local_day=day, **start))
     later = session.scalars(select(c).where(mine, c.local_day >= day).order_by(c.local_day).execution_options(populate_existing=True)).all()
     if any(row.low_threshold != threshold for row in later):
         rebuild(session, threshold, [segment_id])
-        return
+        return True
     added = np.asarray(counts, dtype=np.int64)
     for row in later:
         row.days_observed += int(new_day)
         row.days_low += int(low_delta)
         row.mu_hist = encode(decode_many([row.mu_hist])[0] + added)
     session.flush()
+    return False
 
 
 def rebuild(session: Session, threshold: float, segment_ids: Iterable[str] | None = None) -> int:

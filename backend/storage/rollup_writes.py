@@ -273,6 +273,7 @@ def _add_running_sums(session: Session, changes: dict[DayKey, _DayChange], low_t
         for row in session.execute(query):
             later[(row.segment_id, row.direction)].append(row)
     fast = []
+    rebuilt: set[str] = set()  # segments recomputed from their day rows, which hold this whole batch already
     for pair in pairs:
         days = per_pair[pair]
         change = changes[(pair[0], days[0], pair[1])]
@@ -284,8 +285,12 @@ def _add_running_sums(session: Session, changes: dict[DayKey, _DayChange], low_t
                          "v_mu_hist": rollup_cumulative.encode(hist)})
             continue
         for day in sorted(days):
+            if pair[0] in rebuilt:
+                break
             slow = changes[(pair[0], day, pair[1])]
-            rollup_cumulative.add_day(session, pair[0], pair[1], day, slow.counts, slow.new_day, slow.low_delta, low_threshold)
+            if rollup_cumulative.add_day(session, pair[0], pair[1], day, slow.counts, slow.new_day, slow.low_delta, low_threshold):
+                rebuilt.add(pair[0])
+    fast = [row for row in fast if row["k_segment"] not in rebuilt]  # a rebuild counted them already
     if fast:
         session.execute(_CUM_UPDATE, fast)
 

@@ -129,8 +129,31 @@ def test_a_day_row_written_without_running_sums_is_repaired_on_the_next_write(fa
         assert SEGMENTS[0] not in as_dict(maps_store.seasonal(session, first, last, "both", THRESHOLD))
         _pass(session, "V9", 0, "increasing", dt.datetime(2026, 10, 3, 12, 0, tzinfo=dt.UTC), [0.3, 0.31])
     with factory() as session:
-        assert as_dict(maps_store.seasonal(session, first, last, "both", THRESHOLD)) == as_dict(
-            maps_store.seasonal_from_days(session, first, last, "both", THRESHOLD))
+        for direction in ("both", "increasing", "decreasing"):  # the rebuild counted the pass: no direction twice
+            assert as_dict(maps_store.seasonal(session, first, last, direction, THRESHOLD)) == as_dict(
+                maps_store.seasonal_from_days(session, first, last, direction, THRESHOLD)), direction
+
+
+def test_a_pass_after_a_threshold_change_leaves_the_running_sums_a_rebuild_would(factory) -> None:
+    """The first write counted with a new threshold rebuilds the segment from its day rows, which
+    already hold the pass in both its rollup directions: neither may be added again."""
+    c = SegmentCumulativeRollup
+    columns = (c.segment_id, c.direction, c.local_day, c.days_observed, c.days_low, c.low_threshold, c.mu_hist)
+    new_threshold = 0.12
+    with transaction(factory) as session:
+        records = [EstimateRecord(
+            time_ns=int((dt.datetime(2026, 10, 20, 7, 0, tzinfo=dt.UTC) + dt.timedelta(seconds=i)).timestamp() * 1e9), fleet="cum",
+            vehicle_id="V8", line_id="CUM1", chainage_m=210.0 + i, direction="decreasing", speed_mps=30.0, mu=mu, confidence=0.8,
+            band=None, per_estimator={"model": mu, "direct": math.nan, "mm": math.nan}, calibration_id="test",
+        ) for i, mu in enumerate([0.1, 0.11, 0.3])]
+        pk = vehicle_pk(session, "cum", "V8", "mbv1", dt.datetime(2026, 10, 20, tzinfo=dt.UTC))
+        store_pass(session, pk, Pass(SEGMENTS[1], "decreasing", records), LONDON, new_threshold)
+    with transaction(factory) as session:
+        live = session.execute(select(*columns).where(c.segment_id == SEGMENTS[1]).order_by(c.direction, c.local_day)).all()
+        rollup_cumulative.rebuild(session, new_threshold, [SEGMENTS[1]])
+        rebuilt = session.execute(select(*columns).where(c.segment_id == SEGMENTS[1]).order_by(c.direction, c.local_day)).all()
+    assert live and {row.low_threshold for row in live} == {new_threshold}
+    assert live == rebuilt
 
 
 def test_quantile_rows_is_histogram_quantile_row_by_row() -> None:
