@@ -58,7 +58,9 @@ def register(commands: argparse._SubParsersAction) -> None:  # type: ignore[type
     ingest.add_argument("--buffer-seconds", type=float, default=15.0, metavar="B", help="seconds of other workers' frames kept for a takeover (default 15)")
     ingest.add_argument("--status-port", type=int, default=None, metavar="P", help="serve this worker's /healthz, /readyz and /metrics on port P (health checks, Prometheus)")
     ingest.add_argument("--status-host", default="0.0.0.0", metavar="H", help="address of the status endpoint (default 0.0.0.0: reachable by the orchestrator)")
-    ingest.add_argument("--exit-with-parent", action="store_true", help=argparse.SUPPRESS)  # serve --ingest-workers: no orphans
+    # serve --ingest-workers passes its pid: a child whose serve is gone (even before the child
+    # started looking) stops instead of running on as an orphan.
+    ingest.add_argument("--exit-with-parent", type=int, default=None, metavar="PID", help=argparse.SUPPRESS)
     _add_zenoh_config(ingest)
     ingest.set_defaults(handler=run_ingest)
 
@@ -188,20 +190,32 @@ def _run_fleet(publisher: FleetPublisher) -> None:
         publisher.transport.close()
 
 
-def _wait_for_signal(*, exit_with_parent: bool = False) -> None:
-    """Until SIGINT or SIGTERM (or, with ``exit_with_parent``, until the parent process is gone:
-    a child of ``serve --ingest-workers`` whose serve was killed must not run on alone)."""
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    parent = os.getppid()
-    while not stop.wait(1.0):
-        if exit_with_parent and os.getppid() != parent:
-            log.warning("the parent process %d is gone; this ingest worker stops", parent, extra={"event": "parent_gone"})
-            return
+class _StopSignal:
+    """SIGINT and SIGTERM set an event instead of killing the process: installed first thing, so a
+    signal during start-up still lets the worker store what it has queued."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: self.event.set())
+
+    def wait(self, *, parent: int | None = None) -> None:
+        """Until a signal (or, with ``parent``, until that process is no longer this one's parent:
+        a child of ``serve --ingest-workers`` whose serve was killed must not run on alone)."""
+        while True:
+            if parent is not None and os.getppid() != parent:
+                log.warning("the parent process %d is gone; this ingest worker stops", parent, extra={"event": "parent_gone"})
+                return
+            if self.event.wait(1.0):
+                return
+
+
+def _wait_for_signal() -> None:
+    _StopSignal().wait()
 
 
 def run_ingest(args: argparse.Namespace, settings: Settings) -> int:
+    stop = _StopSignal()
     spec = _session("client", settings, args, listen=False)
     if not spec.connect:
         raise CliError("adhesion ingest connects to a router: set ADHESION_ZENOH_CONNECT (e.g. tcp/127.0.0.1:7447)")
@@ -235,7 +249,7 @@ def run_ingest(args: argparse.Namespace, settings: Settings) -> int:
         status = _start_status_server(args, settings, service, engine)
         share = f" as worker {sharded.worker_id} of shard group {sharded.group}" if sharded is not None else ""
         print(f"ingesting {args.key_expr} from {', '.join(spec.connect)}{share}", flush=True)
-        _wait_for_signal(exit_with_parent=args.exit_with_parent)
+        stop.wait(parent=args.exit_with_parent)
         if status is not None:
             status.stop()
         retention.stop()

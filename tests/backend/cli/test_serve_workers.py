@@ -77,7 +77,7 @@ def test_a_child_worker_stops_when_its_serve_is_gone(tmp_path: Path) -> None:
     try:
         time.sleep(2)
         # A parent shell starts the worker in the background and is then killed (its child is reparented).
-        parent = subprocess.Popen(["sh", "-c", f'"{ADHESION}" ingest --exit-with-parent > worker.log 2>&1 & echo $! > {pid_file}; sleep 600'],
+        parent = subprocess.Popen(["sh", "-c", f'"{ADHESION}" ingest --exit-with-parent $$ > worker.log 2>&1 & echo $! > {pid_file}; sleep 600'],
                                   cwd=tmp_path, env=env)
         deadline = time.monotonic() + 60
         while "ingesting " not in ((tmp_path / "worker.log").read_text() if (tmp_path / "worker.log").exists() else ""):
