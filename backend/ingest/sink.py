@@ -17,6 +17,12 @@ deadlock or serialization victim), which fails the whole batch for the caller to
 the data. A frame the estimators cannot digest undoes that vehicle's claims only; a write that
 fails for a data reason is retried vehicle by vehicle (each in a savepoint), so only the vehicle
 at fault loses its frames, and the others keep their estimator state.
+
+A vehicle's estimator state that ran ahead of the database (its batch was undone) is dropped,
+but not its open pass as it was before the batch: that pass's estimates are stored already, so
+it is kept (:attr:`IngestSink._parked`) until the vehicle's state is made again (the pass goes
+on) or the next :meth:`IngestSink.flush` stores it. Otherwise those estimates would stay in no
+pass and in no rollup.
 """
 
 from __future__ import annotations
@@ -32,7 +38,7 @@ from dataclasses import dataclass, field, replace
 from zoneinfo import ZoneInfo
 
 from sqlalchemy import exc as sa_exc
-from sqlalchemy import update
+from sqlalchemy import select, tuple_, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -61,6 +67,8 @@ UNKNOWN_CLASS = "unknown"  # a vehicle known only from rejected frames
 # frame's boot and seq are its vehicle's own, so the seq is accounted as rejected, not missing.
 _IDENTIFIED_REASONS = frozenset(list(RejectReason)[list(RejectReason).index(RejectReason.KEY_MISMATCH) + 1:])
 _SEQ_MAX = 2**63 - 1
+
+FLUSH_RETRY_DELAYS_S = (0.5, 1.0, 2.0, 4.0)  # a flush retried on transient errors, then left for the next one
 
 _SQLITE_TRANSIENT = ("database is locked", "database table is locked", "database is busy", "disk i/o error",
                      "unable to open database file")
@@ -145,6 +153,7 @@ class _VehiclePlan:
     refresh_missing: bool
     health: dict | None
     accepted: list[Frame]
+    passes_before: PassBuilder  # the vehicle's passes before this batch (what a failure goes back to)
 
 
 @dataclass
@@ -180,6 +189,9 @@ class IngestSink:
         self._max_gap_s = max_gap_s
         self._now = now
         self._vehicles: dict[tuple[str, str], _VehicleState] = {}
+        # Open passes of vehicles whose state was dropped (vehicle pk, builder): stored estimates
+        # waiting for their pass, continued by the vehicle's next state or stored by flush().
+        self._parked: dict[tuple[str, str], tuple[int, PassBuilder]] = {}
         self._fleet_health = FleetHealthReference()  # sensor health: what is normal over the fleet
 
     def process(self, frames: Sequence[Frame], rejections: Sequence[Rejection] = ()) -> BatchResult:
@@ -192,9 +204,11 @@ class IngestSink:
         rejected = self._rejections_by_vehicle(rejections, result)
         # Sorted: every worker locks vehicle rows in the same order (no deadlock between them).
         keys = sorted(by_vehicle)
+        plans: list[_VehiclePlan] = []
         try:
             plans = self._estimate_batch({key: by_vehicle[key] for key in keys}, result)
             with self._sessions() as session, session.begin():
+                _lock_vehicle_rows(session, sorted(set(keys) | set(rejected)))
                 plans = self._claim(session, plans, result, now)
                 self._write(session, plans, result, now)
                 for key in sorted(rejected):  # after the frames: their boots say which rejected seqs are plausible
@@ -202,10 +216,18 @@ class IngestSink:
         except Exception:
             # The transaction is gone: no in-memory state may stay ahead of it (cached keys of rows
             # that were never committed, estimator windows that saw frames the ledger does not have).
+            before = {plan.key: plan.passes_before for plan in plans}
             for key in by_vehicle:
-                self._vehicles.pop(key, None)
+                self._drop_state(key, before.get(key))
             raise
         return result
+
+    def _drop_state(self, key: tuple[str, str], passes_before: PassBuilder | None) -> None:
+        """Forget a vehicle's state that ran ahead of the database, keeping the open pass it had
+        before (``passes_before``: its estimates were committed by an earlier batch)."""
+        state = self._vehicles.pop(key, None)
+        if state is not None and state.pk is not None and passes_before is not None and passes_before.pending():
+            self._parked[key] = (state.pk, passes_before)
 
     def _estimate_batch(self, by_vehicle: dict[tuple[str, str], list[Frame]], result: BatchResult) -> list[_VehiclePlan]:
         """Run each vehicle's estimators on the frames the ledger does not hold yet, before the
@@ -220,10 +242,16 @@ class IngestSink:
         for key, frames in by_vehicle.items():
             # A vehicle the database has never seen holds no frame yet (repeats in the batch aside).
             predicted = peeked[known[key]] if key in known else peek_unknown(refs[key])
-            state = self._vehicles.get(key) or self._new_state(frames[0], pks[key], health.get(key, {}))
-            plan = self._estimate(key, state, frames, refs[key], predicted)
-            if plan is None:  # the estimators could not digest a frame: nothing of it is claimed
-                self._vehicles.pop(key, None)
+            passes_before = None
+            try:  # one vehicle's bad data (or a bug its data triggers) costs that vehicle only
+                state = self._vehicles.get(key) or self._new_state(frames[0], pks[key], health.get(key, {}))
+                passes_before = state.passes.copy()
+                plan = self._estimate(key, state, frames, refs[key], predicted, passes_before)
+            except Exception:
+                self._log_failed(key, frames)
+                plan = None
+            if plan is None:  # nothing of it is claimed
+                self._drop_state(key, passes_before)
                 result.failed[key] = len(frames)
             else:
                 plans.append(plan)
@@ -258,10 +286,15 @@ class IngestSink:
                          extra={"event": "claims_changed", "fleet": plan.key[0], "vehicle_id": plan.key[1]})
                 pk = plan.state.pk
                 self._vehicles.pop(plan.key, None)
-                state = self._new_state(plan.frames[0], pk, load_health(session, pk))
-                redone = self._estimate(plan.key, state, plan.frames, plan.refs, actual)
+                health_flags = load_health(session, pk)
+                try:
+                    state = self._new_state(plan.frames[0], pk, health_flags, passes=plan.passes_before.copy())
+                    redone = self._estimate(plan.key, state, plan.frames, plan.refs, actual, plan.passes_before)
+                except Exception:
+                    self._log_failed(plan.key, plan.frames)
+                    redone = None
                 if redone is None:
-                    self._fail(session, plan.key, state, plan.refs, actual, result, len(plan.refs))
+                    self._fail(session, replace(plan, claims=actual), result)
                     continue
                 plan = redone
             out.append(plan)
@@ -277,23 +310,30 @@ class IngestSink:
             if transient_database_error(error):
                 raise
             self._log_failed(plan.key, plan.frames)
-            self._vehicles.pop(plan.key, None)
+            self._vehicles.pop(plan.key, None)  # new in this batch: it has no earlier pass to keep
             result.failed[plan.key] = len(plan.frames)
             return False
         plan.state.pk = pk
         return True
 
-    def _new_state(self, frame: Frame, pk: int | None, health_flags: dict) -> _VehicleState:
+    def _new_state(self, frame: Frame, pk: int | None, health_flags: dict, passes: PassBuilder | None = None) -> _VehicleState:
+        """A vehicle's state, going on with ``passes`` or else with its parked open pass, if any."""
         estimators = VehicleEstimators(VEHICLE_CLASSES[frame.vehicle_class], self._calibrations.for_class(frame.vehicle_class), self._specs)
         health = VehicleHealthTracker(frame.vehicle_class, frame.vehicle, self._fleet_health)
         health.restore(health_flags)  # a restarted worker keeps the flags it had
         stream = VehicleStream(frame.fleet, frame.vehicle_id, estimators, self._matcher, self._max_gap_s, health)
-        state = self._vehicles[frame.vehicle] = _VehicleState(pk, stream)
+        parked = self._parked.get(frame.vehicle)
+        if passes is None and parked is not None and parked[0] == pk:
+            passes = self._parked.pop(frame.vehicle)[1]
+        state = self._vehicles[frame.vehicle] = _VehicleState(pk, stream, passes=passes or PassBuilder())
         return state
 
     def _estimate(self, key: tuple[str, str], state: _VehicleState, frames: list[Frame], refs: list[FrameRef],
-                  claims: list[Claim]) -> _VehiclePlan | None:
-        """One vehicle's part of the batch, computed in memory (None: its estimators failed)."""
+                  claims: list[Claim], passes_before: PassBuilder) -> _VehiclePlan | None:
+        """One vehicle's part of the batch, computed in memory (None: its estimators failed).
+
+        ``passes_before`` is a copy of the vehicle's passes as they were before this batch.
+        """
         accepted = [f for f, c in zip(frames, claims) if c in (Claim.ACCEPTED, Claim.RECLAIMED)]
         part = BatchResult(accepted=len(accepted), duplicate=sum(c is Claim.DUPLICATE for c in claims),
                            conflict=sum(c is Claim.CONFLICT for c in claims))
@@ -338,6 +378,7 @@ class IngestSink:
             refresh_missing=not _continues(state.last_seq, accepted),
             health=state.stream.health.pending() if state.stream.health is not None else None,
             accepted=accepted,
+            passes_before=passes_before,
         )
 
     def _write(self, session: Session, plans: list[_VehiclePlan], result: BatchResult, now: dt.datetime) -> None:
@@ -362,7 +403,7 @@ class IngestSink:
                     if transient_database_error(vehicle_error):
                         raise
                     self._log_failed(plan.key, plan.accepted)
-                    self._fail(session, plan.key, plan.state, plan.refs, plan.claims, result, len(plan.refs))
+                    self._fail(session, plan, result)
         for plan in done:
             plan.state.first_write = False
             for frame in plan.accepted:
@@ -384,13 +425,12 @@ class IngestSink:
             if plan.health is not None:
                 session.execute(update(Vehicle).where(Vehicle.id == plan.state.pk).values(health=plan.health))
 
-    def _fail(self, session: Session, key: tuple[str, str], state: _VehicleState, refs: list[FrameRef], claims: list[Claim],
-              result: BatchResult, frames: int) -> None:
+    def _fail(self, session: Session, plan: _VehiclePlan, result: BatchResult) -> None:
         """Undo a vehicle's claims in this batch and drop its state (it ran ahead of the database)."""
-        unclaim(session, state.pk, [r for r, c in zip(refs, claims) if c is Claim.ACCEPTED],
-                [r for r, c in zip(refs, claims) if c is Claim.RECLAIMED])
-        self._vehicles.pop(key, None)
-        result.failed[key] = frames
+        unclaim(session, plan.state.pk, [r for r, c in zip(plan.refs, plan.claims) if c is Claim.ACCEPTED],
+                [r for r, c in zip(plan.refs, plan.claims) if c is Claim.RECLAIMED])
+        self._drop_state(plan.key, plan.passes_before)
+        result.failed[plan.key] = len(plan.refs)
 
     @staticmethod
     def _log_failed(key: tuple[str, str], frames: Sequence[Frame]) -> None:
@@ -399,17 +439,58 @@ class IngestSink:
                              "seq_first": frames[0].seq if frames else None, "seq_last": frames[-1].seq if frames else None})
 
     def flush(self, vehicle: tuple[str, str] | None = None) -> int:
-        """End open passes (all vehicles, or one that went offline) and store them."""
-        keys = [vehicle] if vehicle is not None else list(self._vehicles)
+        """End open passes (all vehicles, or one that went offline, and those parked) and store them.
+
+        One transaction, the passes in vehicle order (the lock order of :meth:`process`), retried
+        on transient errors (:data:`FLUSH_RETRY_DELAYS_S`). If it still fails, the passes stay
+        open in memory and the error is raised: the next flush tries them again. A vehicle whose
+        passes the database refuses for a reason in the data loses those passes only.
+        """
+        builders = [(key, state.pk, state.passes) for key, state in self._vehicles.items()
+                    if (vehicle is None or key == vehicle) and state.pk is not None]
+        builders += [(key, pk, passes) for key, (pk, passes) in self._parked.items()]
+        builders.sort(key=lambda item: item[0])
+        groups = [[(pk, p) for p in passes.pending()] for _, pk, passes in builders]
+        groups = [group for group in groups if group]
+        stored = self._store_ended(groups) if groups else 0
+        for key, _, passes in builders:
+            passes.flush()
+            self._parked.pop(key, None)
+        return stored
+
+    def _store_ended(self, groups: list[list[tuple[int, Pass]]]) -> int:
+        """Store each vehicle's ended passes (``groups``) in one transaction; the number stored."""
+        for delay in (*FLUSH_RETRY_DELAYS_S, None):
+            try:
+                with self._sessions() as session, session.begin():
+                    return self._store_groups(session, groups)
+            except Exception as error:
+                if delay is None or not transient_database_error(error):
+                    raise
+                log.warning("storing the open passes of %d vehicles failed (%s); trying again in %.1f s", len(groups), error, delay,
+                            extra={"event": "flush_retry", "vehicles": len(groups)})
+                time.sleep(delay)
+        raise AssertionError("unreachable")
+
+    def _store_groups(self, session: Session, groups: list[list[tuple[int, Pass]]]) -> int:
+        def store(ended: list[tuple[int, Pass]]) -> int:
+            with session.begin_nested():
+                return sum(i is not None for i in store_passes(session, ended, self._zone, self._threshold, estimates_stored=True))
+
+        try:
+            return store([item for group in groups for item in group])
+        except Exception as error:
+            if transient_database_error(error):
+                raise
         stored = 0
-        with self._sessions() as session, session.begin():
-            for key in keys:
-                state = self._vehicles.get(key)
-                if state is None:
-                    continue
-                ended = [(state.pk, p) for p in state.passes.flush()]
-                stored += sum(pass_id is not None for pass_id in
-                              store_passes(session, ended, self._zone, self._threshold, estimates_stored=True))
+        for group in groups:  # one vehicle's bad pass must not keep the others' from being stored
+            try:
+                stored += store(group)
+            except Exception as error:
+                if transient_database_error(error):
+                    raise
+                log.exception("the open passes of vehicle %d could not be stored; dropped", group[0][0],
+                              extra={"event": "passes_failed", "vehicle_pk": group[0][0], "passes": len(group)})
         return stored
 
     def stream_counters(self) -> dict[str, int]:
@@ -422,10 +503,15 @@ class IngestSink:
         return totals
 
     def forget(self, vehicle: tuple[str, str]) -> None:
-        """Drop a vehicle's in-memory state (it went offline); its open pass is stored first."""
-        self.flush(vehicle)
-        self._vehicles.pop(vehicle, None)
-        self._fleet_health.forget(vehicle)
+        """Drop a vehicle's in-memory state (it went offline); its open pass is stored first (or,
+        if that fails, parked for the next flush)."""
+        try:
+            self.flush(vehicle)
+        finally:
+            state = self._vehicles.pop(vehicle, None)
+            if state is not None and state.pk is not None and state.passes.pending():
+                self._parked[vehicle] = (state.pk, state.passes)
+            self._fleet_health.forget(vehicle)
 
     @staticmethod
     def _rejections_by_vehicle(rejections: Sequence[Rejection], result: BatchResult) -> dict[tuple[str, str], _VehicleRejections]:
@@ -485,3 +571,15 @@ def _continues(last_seq: dict[str, int], accepted: Sequence[Frame]) -> bool:
             return False
         expected[frame.boot_id] = frame.seq
     return True
+
+
+def _lock_vehicle_rows(session: Session, keys: Sequence[tuple[str, str]]) -> None:
+    """On PostgreSQL, lock the batch's existing vehicle rows first, in key order (byte order, as
+    Python sorts), so that whatever the batch later touches per vehicle (counters, boots,
+    rejections) never takes a vehicle lock out of that order. SQLite locks the whole file."""
+    if not keys or session.get_bind().dialect.name != "postgresql":
+        return
+    for start in range(0, len(keys), 500):
+        chunk = keys[start:start + 500]
+        session.execute(select(Vehicle.id).where(tuple_(Vehicle.fleet, Vehicle.vehicle_id).in_(chunk))
+                        .order_by(Vehicle.fleet.collate("C"), Vehicle.vehicle_id.collate("C")).with_for_update())

@@ -65,6 +65,18 @@ class PassBuilder:
         self._track_stop(record)
         return closed
 
+    def pending(self) -> list[Pass]:
+        """The open pass (if any), as :meth:`flush` would hand it back, without ending it."""
+        return [self._open] if self._open is not None else []
+
+    def copy(self) -> PassBuilder:
+        """An independent builder in this one's state (to go back to if what follows is undone)."""
+        twin = PassBuilder()
+        if self._open is not None:
+            twin._open = Pass(self._open.segment_id, self._open.direction, list(self._open.records))
+        twin._stopped_since_ns = self._stopped_since_ns
+        return twin
+
     def flush(self) -> list[Pass]:
         """End the open pass (the vehicle went offline, or the batch of a replay is over)."""
         closed = [self._open] if self._open is not None else []

@@ -24,7 +24,7 @@ from zoneinfo import ZoneInfo
 
 import numpy as np
 import numpy.typing as npt
-from sqlalchemy import bindparam, select, text, tuple_, update
+from sqlalchemy import String, bindparam, select, text, tuple_, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
@@ -101,12 +101,19 @@ def _chunks(keys: Sequence, size: int = _IN_CHUNK):  # type: ignore[no-untyped-d
 
 
 def _locked_rows(session: Session, columns: Sequence, key_columns: Sequence, keys: Sequence[tuple]) -> list:
-    """Rows whose key is in ``keys``, locked in key order on PostgreSQL."""
+    """Rows whose key is in ``keys`` (sorted), locked in key order on PostgreSQL.
+
+    The order is Python's (code points) in every chunk and across chunks, hence ``COLLATE "C"``
+    on the text columns: under the database's own collation a chunk would lock in another order
+    than the next chunk follows, and two workers could then wait on each other.
+    """
     table = key_columns[0].table
+    postgres = session.get_bind().dialect.name == "postgresql"
+    order = [c.collate("C") if postgres and isinstance(c.type, String) else c for c in key_columns]
     out = []
     for chunk in _chunks(keys):
-        query = select(*columns).where(tuple_(*key_columns).in_(chunk)).order_by(*key_columns)
-        if session.get_bind().dialect.name == "postgresql":
+        query = select(*columns).where(tuple_(*key_columns).in_(chunk)).order_by(*order)
+        if postgres:
             query = query.with_for_update(of=table)
         out.extend(session.execute(query).all())
     return out
@@ -180,10 +187,10 @@ def _add_days(session: Session, increments: dict[DayKey, Increment], hours: dict
         for s, d, r in keys
     ])
     c = _DAY.c
-    rows = _locked_rows(session, (c.segment_id, c.local_day, c.direction, c.n_obs, c.n_passes, c.mu_min, c.mu_p10, c.mu_hist),
-                        (c.segment_id, c.local_day, c.direction), keys)
+    rows = _locked_rows(session, (c.segment_id, c.local_day, c.direction, c.n_obs, c.n_passes, c.mu_min, c.mu_p10, c.low_hours,
+                                  c.mu_hist), (c.segment_id, c.local_day, c.direction), keys)
     vehicles = _vehicles_of_days(session, keys, zone)
-    low_hours = _low_hours(session, keys, low_threshold)
+    low_hours = _low_hours_now(rows, hours, low_threshold)
     updates = []
     changes: dict[DayKey, _DayChange] = {}
     for row in rows:
@@ -226,21 +233,25 @@ def _vehicles_of_days(session: Session, keys: Sequence[DayKey], zone: ZoneInfo) 
     return {key: len(seen.get(key, ())) for key in keys}
 
 
-def _low_hours(session: Session, keys: Sequence[DayKey], low_threshold: float) -> dict[DayKey, int]:
-    """Per day row, the bit mask of its hours whose p10 μ is below the threshold (after this batch's hours)."""
-    c = _HOUR.c
-    found: list = []
-    for chunk in _chunks(keys):
-        found.extend(session.execute(select(c.segment_id, c.local_day, c.direction, c.hour, c.mu_hist)
-                                     .where(tuple_(c.segment_id, c.local_day, c.direction).in_(chunk))).all())
-    out: dict[DayKey, int] = defaultdict(int)
-    if not found:
-        return out
-    p10 = rollup_cumulative.quantile_rows(rollup_cumulative.decode_many([r.mu_hist for r in found]), 0.1)
-    for row, value in zip(found, p10):
-        if value < low_threshold:  # NaN (an empty hour) is never low
-            out[(row.segment_id, row.local_day, row.direction)] |= 1 << row.hour
-    return out
+def _low_hours_now(rows: Sequence, hours: dict[HourKey, npt.NDArray[np.int64]], low_threshold: float) -> dict[DayKey, int]:
+    """Per day row, the bit mask of its hours whose p10 μ is below the threshold, after this batch.
+
+    Only the hours the batch wrote can change (``hours``: their merged histograms); the other bits
+    are the day row's own. A new hour's p10 is that of its whole histogram, as a recount from the
+    hour rows would give.
+    """
+    masks = {(row.segment_id, row.local_day, row.direction): int(row.low_hours) for row in rows}
+    if not hours:
+        return masks
+    keys = list(hours)
+    p10 = rollup_cumulative.quantile_rows(np.stack([hours[key] for key in keys]), 0.1)
+    for (segment_id, day, hour, direction), value in zip(keys, p10):
+        day_key = (segment_id, day, direction)
+        if day_key not in masks:
+            continue
+        bit = 1 << hour
+        masks[day_key] = masks[day_key] | bit if value < low_threshold else masks[day_key] & ~bit  # NaN (empty) is never low
+    return masks
 
 
 _CUM = SegmentCumulativeRollup.__table__

@@ -6,17 +6,20 @@ import datetime as dt
 import math
 import random
 from pathlib import Path
+from types import SimpleNamespace
 from zoneinfo import ZoneInfo
 
+import numpy as np
 from sqlalchemy import select
 
 from backend.network.files import parse_network
 from backend.pipeline.passes import Pass
 from backend.pipeline.vehicle_stream import EstimateRecord
-from backend.storage import migrate, network_store
+from backend.storage import histogram, migrate, network_store
 from backend.storage.db import make_engine, session_factory, transaction
 from backend.storage.estimates_store import store_pass, store_passes
 from backend.storage.models import Estimate, Pass as PassRow, SegmentCumulativeRollup, SegmentDayRollup, SegmentHourRollup
+from backend.storage.rollup_writes import _low_hours_now
 from backend.storage.vehicles_store import vehicle_pk
 
 from ..network.geometry import ORIGIN, feature, straight
@@ -118,3 +121,31 @@ def test_the_day_rows_count_what_the_passes_hold(sqlite_url: str) -> None:
     for key, (n_obs, n_passes, vehicles, mu_min) in expected.items():
         assert (got[key]["n_obs"], got[key]["n_passes"], got[key]["n_vehicles"]) == (n_obs, n_passes, len(vehicles)), key
         assert got[key]["mu_min"] == mu_min
+
+
+def test_a_day_rows_low_hours_are_its_hour_rows_with_a_low_p10(sqlite_url: str, tmp_path: Path) -> None:
+    """Recounted from the hour rows the writer left, for passes written together and one by one
+    (each later pass then changes some hours of a day row and must keep the others' bits)."""
+    for tables in (_tables(sqlite_url, batched=True), _tables(f"sqlite:///{tmp_path / 'one.db'}", batched=False)):
+        hour_columns = [c.name for c in SegmentHourRollup.__table__.columns]
+        expected: dict[tuple, int] = {}
+        lows = []
+        for row in tables["rollup_segment_hour"]:
+            hour = dict(zip(hour_columns, row))
+            key = (hour["segment_id"], hour["local_day"], hour["direction"])
+            low = histogram.quantile(histogram.decode(hour["mu_hist"]), 0.1) < THRESHOLD
+            expected[key] = expected.get(key, 0) | (int(low) << hour["hour"])
+            lows.append(low)
+        day_columns = [c.name for c in SegmentDayRollup.__table__.columns if c.name != "updated_at"]
+        got = {(r[0], r[1], r[2]): dict(zip(day_columns, r))["low_hours"] for r in tables["rollup_segment_day"]}
+        assert got == expected
+        assert any(lows) and not all(lows)  # both kinds of hour, so a wrong bit would show
+
+
+def test_only_the_hours_a_batch_wrote_change_their_low_bit() -> None:
+    day = dt.date(2026, 11, 2)
+    row = SimpleNamespace(segment_id="S", local_day=day, direction="both", low_hours=(1 << 5) | (1 << 6))  # 05 and 06 were low
+    dry = histogram.counts_of([0.3] * 50).astype(np.int64)
+    wet = histogram.counts_of([0.03] * 50).astype(np.int64)
+    hours = {("S", day, 6, "both"): dry, ("S", day, 7, "both"): wet, ("OTHER", day, 7, "both"): wet}  # 06 dry now, 07 low
+    assert _low_hours_now([row], hours, THRESHOLD) == {("S", day, "both"): (1 << 5) | (1 << 7)}
