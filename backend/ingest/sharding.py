@@ -13,6 +13,7 @@ from collections.abc import Sequence
 
 from sqlalchemy.orm import Session, sessionmaker
 
+from backend.storage.db import read_session_factory
 from backend.storage.ledger import stored_frames
 from backend.transport.base import Transport
 from backend.transport.sharded import FrameId, ShardedTransport, StoredLookup
@@ -25,7 +26,9 @@ def default_worker_id() -> str:
 
 
 def ledger_lookup(sessions: sessionmaker[Session]) -> StoredLookup:
-    """:data:`StoredLookup` on the database (one short read transaction per takeover)."""
+    """:data:`StoredLookup` on the database (one short read transaction per takeover; on a shared
+    SQLite file a deferred one, so that it does not queue for the write lock behind ingest)."""
+    sessions = read_session_factory(sessions)
 
     def lookup(fleet: str, vehicle_id: str, ids: Sequence[FrameId]) -> set[FrameId]:
         with sessions() as session:

@@ -38,6 +38,7 @@ log = logging.getLogger(__name__)
 
 WORKERS_PREFIX = "adhesion/v1/_workers"
 REMOVAL_CONFIRMATIONS = 4  # membership queries in a row that must miss a worker before it is dropped (see _reconcile)
+RECHECK_MIN_S = 0.5  # the shortest interval between membership queries while an answer awaits confirmation
 
 FrameId = tuple[str, int]  # (boot_id, seq)
 #: ``(fleet, vehicle_id, frame ids) -> the ids already stored`` (the shared frame ledger).
@@ -511,14 +512,28 @@ class ShardedTransport:
             self.counters.warmup_seconds += self.warmup_s_per_takeover
         entry.handler(sample)
 
+    def recheck_s(self) -> float:
+        """Seconds to the next membership query while an odd answer awaits confirmation.
+
+        A worker that left without its token's removal reaching us is seen missing by a query
+        at most ``reconcile_s`` later, and dropped after REMOVAL_CONFIRMATIONS - 1 more; its
+        vehicles are then replayed from the buffer after ``handover_delay_s``. The rechecks are
+        spaced so that all of this fits in ``buffer_s`` (15 s by default: rechecks every 1.3 s),
+        else the oldest buffered frames of those vehicles would be gone by the takeover.
+        """
+        spare = self.buffer_s - self.reconcile_s - self.handover_delay_s
+        return min(self.reconcile_s, max(RECHECK_MIN_S, spare / (REMOVAL_CONFIRMATIONS - 1)))
+
     def _run(self) -> None:
         next_reconcile = self._clock() + self.reconcile_s
         while not self._stop.wait(0.05):
             try:
                 self._complete_takeovers()
                 if self._clock() >= next_reconcile:
-                    next_reconcile = self._clock() + self.reconcile_s
                     self._reconcile()
+                    with self._lock:
+                        pending = self._suspect is not None
+                    next_reconcile = self._clock() + (self.recheck_s() if pending else self.reconcile_s)
             except Exception:  # keep sharding alive whatever one takeover does
                 log.exception("shard group %s: hand-over step failed", self.group)
 

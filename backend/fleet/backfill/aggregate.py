@@ -4,6 +4,8 @@ The numbers follow :mod:`backend.storage.estimates_store` exactly (pass = a vehi
 consecutive seconds on one segment in one direction; rollups from the estimates' μ histogram;
 ``both`` rows beside the direction rows; ``n_vehicles`` counted from passes; ``low_hours`` from
 each hour's p10), computed for the whole day at once with numpy instead of pass by pass.
+Live ingest counts a pass across midnight on both days; a backfilled diagram ends by 23:30
+(:mod:`backend.fleet.backfill.diagram`), so here every pass lies within its day.
 """
 
 from __future__ import annotations

@@ -72,6 +72,30 @@ def test_the_takeover_lookup_finds_stored_frames_in_rows_and_compacted_ranges(da
         engine.dispose()
 
 
+def test_the_takeover_lookup_does_not_queue_behind_a_writer_on_sqlite(sqlite_url: str) -> None:
+    """Another worker holds the write lock (a long batch): the lookup reads past it at once,
+    instead of waiting for the lock (BEGIN IMMEDIATE) and timing the takeover out."""
+    migrate.upgrade(sqlite_url)
+    engine = worker_engine(sqlite_url)  # writers take turns, as in every ingest process
+    sessions = session_factory(engine)
+    try:
+        now = dt.datetime.now(dt.UTC)
+        with transaction(sessions) as session:
+            pk = vehicle_pk(session, "chiltern", "168001", "mbv1", now)
+            claim_frames(session, pk, [FrameRef("boot-a", 0, 0, bytes(16))], now)
+        lookup = ledger_lookup(sessions)
+        with transaction(sessions) as writer:  # BEGIN IMMEDIATE: the file's write lock, held
+            claim_frames(writer, pk, [FrameRef("boot-a", 1, 1, bytes(16))], now)
+            found: list[set] = []
+            reader = threading.Thread(target=lambda: found.append(lookup("chiltern", "168001", [("boot-a", 0), ("boot-a", 1)])))
+            reader.start()
+            reader.join(timeout=5.0)  # the busy timeout is far longer: a queued lookup would still be waiting
+            assert not reader.is_alive(), "the lookup waited for the writer"
+        assert found == [{("boot-a", 0)}]  # what was committed when it read
+    finally:
+        engine.dispose()
+
+
 def test_two_ingest_services_share_the_vehicles_and_their_liveliness(sqlite_url: str) -> None:
     migrate.upgrade(sqlite_url)
     network = MemoryNetwork()

@@ -282,3 +282,32 @@ def test_a_member_missing_from_queries_is_dropped_only_after_several_in_a_row() 
         assert a.transport.members() == {"a"}  # missing in REMOVAL_CONFIRMATIONS queries in a row: repaired
     finally:
         a.stop(), b.stop()
+
+
+def test_a_worker_that_left_unnoticed_is_dropped_while_its_frames_are_still_buffered() -> None:
+    """Without its token's removal, a worker is dropped by queries alone: the first within
+    reconcile_s, the confirmations at recheck_s, the takeover after handover_delay_s, all inside
+    the buffer (so the takeover still holds every frame since the worker left)."""
+    assert ShardedTransport(MemoryTransport(MemoryNetwork()), "g", "x").recheck_s() == pytest.approx(4.0 / 3.0)  # the defaults
+    assert ShardedTransport(MemoryTransport(MemoryNetwork()), "g", "x", buffer_s=5.0).recheck_s() == 0.5  # the floor: no query storm
+    network, ledger = MemoryNetwork(), Ledger()
+    now = [0.0]
+    a = Worker(network, ledger, "a", reconcile_s=3.0, buffer_s=7.0, handover_delay_s=1.0, clock=lambda: now[0])
+    b = Worker(network, ledger, "b")
+    real_alive = a.transport.upstream.alive
+    try:
+        assert wait_for(lambda: a.transport.members() == {"a", "b"})
+        assert a.transport.recheck_s() == 1.0
+        queried: list[float] = []
+        real_reconcile = a.transport._reconcile
+        a.transport._reconcile = lambda **kw: (queried.append(now[0]), real_reconcile(**kw))  # type: ignore[method-assign]
+        a.transport.upstream.alive = lambda key_expr, *args, **kwargs: [k for k in real_alive(key_expr) if not k.endswith("/b")]
+        while a.transport.members() != {"a"}:
+            assert now[0] < 3.0 + (REMOVAL_CONFIRMATIONS - 1) * 1.0 + 1.5, queried  # well before 3 s x 4 queries
+            now[0] += 0.25
+            threading.Event().wait(0.12)  # the hand-over thread looks every 0.05 s
+        assert len(queried) == REMOVAL_CONFIRMATIONS
+        assert all(later - earlier < 3.0 for earlier, later in zip(queried, queried[1:]))  # rechecks, not reconcile_s
+    finally:
+        a.transport.upstream.alive = real_alive
+        a.stop(), b.stop()
