@@ -31,8 +31,7 @@ import uuid
 from pathlib import Path
 
 import numpy as np
-from sqlalchemy import Engine, create_engine, func, select, text
-from sqlalchemy.engine import make_url
+from sqlalchemy import Engine, func, select
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
@@ -42,9 +41,9 @@ from backend.storage.db import make_engine  # noqa: E402
 from backend.storage.models import FrameLedgerEntry  # noqa: E402
 from backend.transport.zenoh_transport import ZenohTransport  # noqa: E402
 from tests.backend.ports import free_port  # noqa: E402
+from tests.bench.databases import private_postgres  # noqa: E402
 
 ADHESION = Path(sys.executable).parent / "adhesion"
-POSTGRES_ADMIN_URL = os.environ.get("ADHESION_TEST_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/postgres")
 CHANNELS = ("b1.ay", "b1.wz", "b2.wz", "w1.ay", "w1.wz")
 WARMUP_FRAMES = 12  # per vehicle, untimed: past the longest estimator window (10 s), so every kernel has run
 
@@ -67,20 +66,16 @@ class Database:
 
     def __init__(self, kind: str, workdir: Path) -> None:
         self.kind = kind
+        self._postgres = None
         if kind == "sqlite":
             self.url = f"sqlite:///{workdir / f'bench-{uuid.uuid4().hex[:8]}.db'}"
             return
-        self.name = f"adhesion_bench_{uuid.uuid4().hex[:10]}"
-        self._admin = create_engine(POSTGRES_ADMIN_URL, isolation_level="AUTOCOMMIT")
-        with self._admin.connect() as connection:
-            connection.execute(text(f'CREATE DATABASE "{self.name}"'))
-        self.url = make_url(POSTGRES_ADMIN_URL).set(database=self.name).render_as_string(hide_password=False)
+        self._postgres = private_postgres("adhesion_bench")
+        self.url = self._postgres.__enter__()
 
     def drop(self) -> None:
-        if self.kind == "postgresql":
-            with self._admin.connect() as connection:
-                connection.execute(text(f'DROP DATABASE IF EXISTS "{self.name}" WITH (FORCE)'))
-            self._admin.dispose()
+        if self._postgres is not None:
+            self._postgres.__exit__(None, None, None)
 
 
 def spawn(args: list[str], env: dict[str, str], cwd: Path, log: Path) -> subprocess.Popen[bytes]:

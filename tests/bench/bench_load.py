@@ -44,7 +44,6 @@ import tempfile
 import threading
 import time
 import urllib.request
-import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -53,8 +52,7 @@ from pathlib import Path
 from zoneinfo import ZoneInfo
 
 import numpy as np
-from sqlalchemy import create_engine, text
-from sqlalchemy.engine import make_url
+from sqlalchemy import text
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
@@ -62,9 +60,9 @@ sys.path.insert(0, str(ROOT))
 from backend.fleet.prerecorded import prerecord  # noqa: E402
 from backend.network.files import read_network_file  # noqa: E402
 from backend.storage.db import make_engine  # noqa: E402
+from tests.bench.databases import private_postgres  # noqa: E402
 
 P99_LIMIT_S = 2.0
-POSTGRES_ADMIN_URL = os.environ.get("ADHESION_TEST_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/postgres")
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
 
 
@@ -348,16 +346,8 @@ def private_database(kind: str) -> Iterator[str | None]:
     if kind == "sqlite":
         yield None
         return
-    name = f"bench_load_{uuid.uuid4().hex[:8]}"
-    admin = create_engine(POSTGRES_ADMIN_URL, isolation_level="AUTOCOMMIT")
-    with admin.connect() as connection:
-        connection.execute(text(f'CREATE DATABASE "{name}"'))
-    try:
-        yield make_url(POSTGRES_ADMIN_URL).set(database=name).render_as_string(hide_password=False)
-    finally:
-        with admin.connect() as connection:
-            connection.execute(text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
-        admin.dispose()
+    with private_postgres("bench_load") as url:
+        yield url
 
 
 def _wait_http(port: int, proc: subprocess.Popen[bytes], timeout_s: float = 60.0) -> None:

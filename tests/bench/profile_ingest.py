@@ -27,14 +27,11 @@ import subprocess
 import sys
 import tempfile
 import time
-import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
 from importlib import resources
 from pathlib import Path
 
-from sqlalchemy import create_engine, text
-from sqlalchemy.engine import make_url
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
@@ -48,9 +45,9 @@ from backend.pipeline import vehicle_stream  # noqa: E402
 from backend.storage.db import make_engine  # noqa: E402
 from backend.transport.memory import MemoryTransport  # noqa: E402
 from estimator.vehicles import VEHICLE_CLASSES  # noqa: E402
+from tests.bench.databases import private_postgres  # noqa: E402
 
 NS = 1_000_000_000
-POSTGRES_ADMIN_URL = os.environ.get("ADHESION_TEST_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/postgres")
 
 
 class _PushTimer:
@@ -83,16 +80,8 @@ def _database(kind: str) -> Iterator[str]:
         with tempfile.TemporaryDirectory(prefix="profile-ingest-") as tmp:
             yield f"sqlite:///{tmp}/adhesion.db"
         return
-    name = f"profile_ingest_{uuid.uuid4().hex[:8]}"
-    admin = create_engine(POSTGRES_ADMIN_URL, isolation_level="AUTOCOMMIT")
-    with admin.connect() as connection:
-        connection.execute(text(f'CREATE DATABASE "{name}"'))
-    try:
-        yield make_url(POSTGRES_ADMIN_URL).set(database=name).render_as_string(hide_password=False)
-    finally:
-        with admin.connect() as connection:
-            connection.execute(text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
-        admin.dispose()
+    with private_postgres("profile_ingest") as url:
+        yield url
 
 
 def _prepare(url: str) -> None:
