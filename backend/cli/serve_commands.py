@@ -24,6 +24,7 @@ from backend.fleet.publisher import FleetPublisher, make_fleet
 from backend.ingest.runtime import IngestSetupError, build_ingest
 from backend.ingest.service import IngestService
 from backend.ingest.sharding import default_worker_id, shard_transport
+from backend.ingest.worker_status import WorkerStatus
 from backend.ingest.workers import IngestWorkers
 from backend.ingest.status_server import StatusServer
 from backend.network.files import read_network_file
@@ -130,6 +131,9 @@ def run_serve(args: argparse.Namespace, settings: Settings) -> int:
             service.metrics.extra_sources.append(sharded.prometheus)
             sharded.start()
             workers = IngestWorkers(args.ingest_workers - 1, group, spec, args).start()
+            status = WorkerStatus(f"{group}-0", service.metrics.prometheus, workers.status_urls)
+            app.state.worker_status = status
+            app.state.readiness_checks.append(status.problems)
         service.start()
         app.state.ingest = service
         retention = RetentionJob(session_factory(engine), settings.raw_retention_days).start()  # hourly, in chunks
@@ -152,6 +156,7 @@ def run_serve(args: argparse.Namespace, settings: Settings) -> int:
             fleet.stop()
         if workers is not None:
             workers.stop()
+            app.state.worker_status.close()
         if service is not None:
             service.stop()
         if sharded is not None:

@@ -8,7 +8,9 @@ A child that fails (a non-zero exit, or killed by anything but SIGTERM/SIGINT) i
 after a delay that doubles while it keeps failing (its vehicles go to the others meanwhile, as in
 any hand-over); a child that exits cleanly was told to stop and is left alone. Stopping serve
 stops the children first, each storing what it has queued. The children run in their own session,
-so a Ctrl-C at serve's terminal reaches serve alone, which then stops them in order.
+so a Ctrl-C at serve's terminal reaches serve alone, which then stops them in order. Each child
+serves its status on a loopback port of its own (kept over restarts), which serve's ``/metrics``
+and ``/readyz`` read (:mod:`backend.ingest.worker_status`).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import logging
 import math
 import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -62,6 +65,7 @@ class IngestWorkers:
         self._latency_log: Path | None = args.latency_log
         self._log_level: str | None = getattr(args, "log_level", None)
         self._children: dict[int, subprocess.Popen[bytes]] = {}
+        self._status_ports = {index: _free_loopback_port() for index in range(1, count + 1)}
         self._started_at: dict[int, float] = {}  # monotonic
         self._delays: dict[int, float] = {}  # the next restart delay per child
         self._stopping = threading.Event()
@@ -74,6 +78,7 @@ class IngestWorkers:
             command += ["--log-level", self._log_level]
         command += ["ingest", "--shard-group", self.group, "--worker-id", f"{self.group}-{index}",
                     "--exit-with-parent", str(os.getpid())]
+        command += ["--status-host", "127.0.0.1", "--status-port", str(self._status_ports[index])]
         if self._config:
             command += ["--config", self._config]
         if self._latency_log is not None:
@@ -88,6 +93,10 @@ class IngestWorkers:
             self._spawn(index)
         self._watcher.start()
         return self
+
+    def status_urls(self) -> dict[str, str]:
+        """Each child's worker id and the base URL of its status endpoint."""
+        return {f"{self.group}-{index}": f"http://127.0.0.1:{port}" for index, port in self._status_ports.items()}
 
     def pids(self) -> list[int]:
         with self._lock:
@@ -153,3 +162,11 @@ class IngestWorkers:
                 child.wait(10)
         if self._watcher.is_alive():
             self._watcher.join(5)
+
+
+def _free_loopback_port() -> int:
+    """A port free on loopback now (the child binds it a moment later; the kernel does not hand
+    a just-released ephemeral port out again at once)."""
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])

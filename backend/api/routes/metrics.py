@@ -12,7 +12,11 @@ router = APIRouter(tags=["health"])
 @router.get("/metrics", summary="Prometheus text format", response_class=PlainTextResponse)
 def metrics(request: Request) -> PlainTextResponse:
     ingest = getattr(request.app.state, "ingest", None)
-    body = ingest.metrics.prometheus() if ingest is not None else "# no ingest in this process\n"
+    workers = getattr(request.app.state, "worker_status", None)  # serve --ingest-workers: all of them, by worker
+    if workers is not None:
+        body = workers.metrics()
+    else:
+        body = ingest.metrics.prometheus() if ingest is not None else "# no ingest in this process\n"
     api_metrics = getattr(request.app.state, "api_metrics", None)
     if api_metrics is not None:
         body += api_metrics.prometheus()

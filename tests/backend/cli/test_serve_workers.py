@@ -3,6 +3,7 @@
 import os
 import subprocess
 import time
+import urllib.request
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +26,8 @@ def test_two_ingest_workers_share_the_fleet_and_store_every_frame_once(tmp_path:
     latency = tmp_path / "latency.tsv"
     log = tmp_path / "serve.log"
     with open(log, "wb") as out:
-        server = subprocess.Popen([str(ADHESION), "serve", "--port", str(free_port()), "--ingest-workers", "2",
+        port = free_port()
+        server = subprocess.Popen([str(ADHESION), "serve", "--port", str(port), "--ingest-workers", "2",
                                    "--latency-log", str(latency)], cwd=tmp_path, env=env, stdout=out, stderr=subprocess.STDOUT)
     try:
         deadline = time.monotonic() + 90
@@ -53,6 +55,14 @@ def test_two_ingest_workers_share_the_fleet_and_store_every_frame_once(tmp_path:
         assert published >= 6 * 20
         assert stored == published and accepted == published  # every frame once, none twice
         assert estimates > 0
+        # serve's /metrics covers both workers, each sample labelled with its worker
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=10) as response:
+            metrics = response.read().decode()
+        group = f"serve-{port}"
+        assert f'adhesion_ingest_worker_up{{worker="{group}-1"}} 1' in metrics
+        counted = {w: sum(float(line.rsplit(" ", 1)[1]) for line in metrics.splitlines()
+                          if line.startswith(f'adhesion_frames_total{{worker="{group}-{w}",outcome="accepted"}}')) for w in ("0", "1")}
+        assert counted["0"] > 0 and counted["1"] > 0 and counted["0"] + counted["1"] == published
     finally:
         server.terminate()
         server.wait(timeout=90)
