@@ -9,7 +9,7 @@ after a delay that doubles while it keeps failing (its vehicles go to the others
 any hand-over); a child that exits cleanly was told to stop and is left alone. Stopping serve
 stops the children first, each storing what it has queued. The children run in their own session,
 so a Ctrl-C at serve's terminal reaches serve alone, which then stops them in order. Each child
-serves its status on a loopback port of its own (kept over restarts), which serve's ``/metrics``
+serves its status on a loopback port of its own, which serve's ``/metrics``
 and ``/readyz`` read (:mod:`backend.ingest.worker_status`).
 """
 
@@ -65,7 +65,7 @@ class IngestWorkers:
         self._latency_log: Path | None = args.latency_log
         self._log_level: str | None = getattr(args, "log_level", None)
         self._children: dict[int, subprocess.Popen[bytes]] = {}
-        self._status_ports = {index: _free_loopback_port() for index in range(1, count + 1)}
+        self._status_ports: dict[int, int] = {}  # chosen at each start (a port taken meanwhile costs one restart)
         self._started_at: dict[int, float] = {}  # monotonic
         self._delays: dict[int, float] = {}  # the next restart delay per child
         self._stopping = threading.Event()
@@ -96,7 +96,8 @@ class IngestWorkers:
 
     def status_urls(self) -> dict[str, str]:
         """Each child's worker id and the base URL of its status endpoint."""
-        return {f"{self.group}-{index}": f"http://127.0.0.1:{port}" for index, port in self._status_ports.items()}
+        with self._lock:
+            return {f"{self.group}-{index}": f"http://127.0.0.1:{port}" for index, port in sorted(self._status_ports.items())}
 
     def pids(self) -> list[int]:
         with self._lock:
@@ -106,6 +107,7 @@ class IngestWorkers:
         with self._lock:  # under the lock: stop() either sees the child or makes this a no-op
             if self._stopping.is_set():
                 return
+            self._status_ports[index] = _free_loopback_port()
             child = subprocess.Popen(self.command(index), env=self.environment(), start_new_session=True)
             self._children[index] = child
             self._started_at[index] = time.monotonic()
@@ -165,8 +167,8 @@ class IngestWorkers:
 
 
 def _free_loopback_port() -> int:
-    """A port free on loopback now (the child binds it a moment later; the kernel does not hand
-    a just-released ephemeral port out again at once)."""
+    """A port free on loopback now (the child binds it a moment later; should another process
+    take it first, the child fails to start and is started again on a new port)."""
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
         return int(probe.getsockname()[1])

@@ -118,3 +118,22 @@ def test_no_child_is_started_after_stop(tmp_path: Path) -> None:
     supervisor.stop()
     supervisor._spawn(1)
     assert supervisor._children == {}
+
+
+def test_each_child_gets_its_own_status_port_and_a_new_one_when_started_again(tmp_path: Path,
+                                                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    """A port chosen at each start: one another process took meanwhile costs one restart, not all."""
+    monkeypatch.setattr(workers, "RESTART_DELAY_S", 0.2)
+    ports = iter(range(40001, 40100))
+    monkeypatch.setattr(workers, "_free_loopback_port", lambda: next(ports))
+    script = RECORD + "import time\nif sys.argv[1] == '1': sys.exit(3)\ntime.sleep(600)\n"
+    supervisor = ScriptedWorkers(2, script, tmp_path).start()
+    try:
+        assert supervisor.status_urls() == {"serve-test-1": "http://127.0.0.1:40001", "serve-test-2": "http://127.0.0.1:40002"}
+        wait_for(lambda: starts(tmp_path, 1) >= 2)
+        urls = supervisor.status_urls()
+        assert urls["serve-test-2"] == "http://127.0.0.1:40002"  # still running: the same port
+        assert urls["serve-test-1"] not in ("http://127.0.0.1:40001", "http://127.0.0.1:40002")
+        assert IngestWorkers.command(supervisor, 1)[-2:] == ["--status-port", urls["serve-test-1"].rsplit(":", 1)[1]]
+    finally:
+        supervisor.stop()
