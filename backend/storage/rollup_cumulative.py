@@ -145,7 +145,7 @@ def rebuild(session: Session, threshold: float, segment_ids: Iterable[str] | Non
     for start in range(0, len(ids), REBUILD_CHUNK):
         chunk = ids[start:start + REBUILD_CHUNK]
         for segment_id in chunk:
-            for direction in ("increasing", "decreasing", "both"):
+            for direction in sorted(("increasing", "decreasing", "both")):  # the order batches lock pairs in
                 _lock(session, segment_id, direction)
         session.execute(delete(SegmentCumulativeRollup).where(SegmentCumulativeRollup.segment_id.in_(chunk)))
         d = SegmentDayRollup
