@@ -81,7 +81,9 @@ def run_statistics(run: CalibrationRun, vehicle_class: str, specs: tuple[Estimat
         for name, indications in stream.estimators.latest.items():
             for ind in indications:
                 if math.isfinite(ind.statistic) and math.isfinite(ind.speed_mps):
-                    samples[name].append(Sample(ind.statistic, ind.speed_mps, run.mu))
+                    # the curvature the vehicle measured under this window (the calibration's curvature axis)
+                    kappa = stream.estimators.curvature_at(ind.time_s, stream.estimators.window_of(name))
+                    samples[name].append(Sample(ind.statistic, ind.speed_mps, run.mu, kappa))
     return samples
 
 

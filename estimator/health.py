@@ -186,14 +186,18 @@ def frame_statistics(samples: npt.ArrayLike, full_scale: npt.ArrayLike | None = 
     FrameStatistics
     """
     x = np.asarray(samples)
-    if not np.issubdtype(x.dtype, np.floating):
+    if x.dtype.kind != "f":
         x = x.astype(np.float64)
     if x.ndim != 2 or x.shape[1] == 0:
         raise ValueError("samples must be (n_channels, n_samples) with n_samples >= 1")
     n = x.shape[1]
     # float32 frames stay float32 (no copy); the sums accumulate in float64
     mean = x.mean(axis=1, dtype=np.float64)
-    std = x.std(axis=1, dtype=np.float64)
+    # x.std(axis=1, dtype=np.float64) as numpy computes it (deviations from this same mean, squared,
+    # summed, divided by n, square root), without computing the mean a second time
+    deviation = x - mean[:, None]
+    np.multiply(deviation, deviation, out=deviation)
+    std = np.sqrt(np.add.reduce(deviation, axis=1) / n)
     hi, lo = x.max(axis=1), x.min(axis=1)
     tol = 1e-6 * np.maximum(np.abs(hi), np.abs(lo)) + 1e-12
     at_hi = np.count_nonzero(x >= (hi - tol)[:, None], axis=1)
@@ -470,8 +474,9 @@ class ChannelHealthMonitor:
         sound = codes == 0
         current = self._fault[idx]
         # levels: only from seconds the channel itself looks sound, so a fault does not drag them
-        _ema_into(self._level, self._level_s, idx[sound], stats.mean[sound], duration, th.bias_tau_s)
-        _ema_into(self._drift, self._drift_s, idx[sound], stats.mean[sound], duration, th.drift_tau_s)
+        sound_idx, sound_mean = idx[sound], stats.mean[sound]
+        _ema_into(self._level, self._level_s, sound_idx, sound_mean, duration, th.bias_tau_s)
+        _ema_into(self._drift, self._drift_s, sound_idx, sound_mean, duration, th.drift_tau_s)
         steady = sound & (current == 0)
         if moving:
             _ema_into(self._log_std, self._log_std_s, idx[steady], np.log(np.maximum(stats.std[steady], 1e-12)), duration, 120.0)

@@ -2,9 +2,10 @@
 
     .venv/bin/python -m backend.data.build_calibration [--classes mbv1 mk3-bt10] [--seeds 101 102]
 
-Simulates runs at known μ across the speed range with the project's own simulator (default
-sensor grade MEMS, high-disturbance track, default low-adhesion slope assumption), then fits every
-estimator exactly as ``adhesion calibrate`` does.
+Simulates runs at known μ across the speed range, on straight track and on curves of R 5, 3.5
+and 2 km (the calibration's curvature axis, docs/estimators/curvature.md), with the project's own
+simulator (default sensor grade MEMS, high- and low-disturbance track, default low-adhesion slope
+assumption), then fits every estimator exactly as ``adhesion calibrate`` does.
 """
 
 from __future__ import annotations

@@ -89,12 +89,10 @@ class VehicleStream:
         if placed.line_id is None:
             self.counters.off_map += 1
         unusable = self.health.update(frame) if self.health is not None else frozenset()
-        block = SampleBlock(
-            frame.t0_ns / NS,
-            frame.rate_hz,
-            frame.speed_mps,
-            {name: values.astype(np.float64) for name, values in travel_channels(frame).items()},
-        )
+        channels = travel_channels(frame)
+        # one float64 conversion of every channel (rows of one array) instead of one per channel
+        rows = np.array(list(channels.values()), dtype=np.float64) if channels else ()
+        block = SampleBlock(frame.t0_ns / NS, frame.rate_hz, frame.speed_mps, dict(zip(channels, rows, strict=True)))
         records = []
         for fused in self.estimators.push(block, unusable):
             where = self._track.at(fused.time_s)

@@ -16,6 +16,8 @@ from typing import ClassVar, Protocol
 import numpy as np
 import numpy.typing as npt
 
+from estimator.estimation.numpy_scalars import array_mean
+
 FloatArray = npt.NDArray[np.floating]
 
 #: Estimators need at least this sample rate (wire-format.md).
@@ -43,12 +45,36 @@ class SampleBlock:
     speed_mps: float
     channels: Mapping[str, FloatArray]
     n_samples: int = field(init=False)
+    #: Channel means computed so far (several estimators need the same yaw-rate means).
+    _means: dict[str, float] = field(init=False, repr=False, compare=False, default_factory=dict)
+    #: Results that estimators of the same vehicle share for this block (see :meth:`memo`).
+    _memo: dict[object, object] = field(init=False, repr=False, compare=False, default_factory=dict)
 
     def __post_init__(self) -> None:
         lengths = {len(v) for v in self.channels.values()}
         if len(lengths) > 1:
             raise ValueError("every channel of a block must have the same number of samples")
         object.__setattr__(self, "n_samples", lengths.pop() if lengths else 0)
+
+    def mean(self, name: str) -> float:
+        """``float(np.mean(channels[name]))``, computed once per block and channel."""
+        value = self._means.get(name)
+        if value is None:
+            value = self._means[name] = array_mean(self.channels[name])
+        return value
+
+    @property
+    def memo(self) -> dict[object, object]:
+        """A scratch mapping that lives as long as the block: two estimators that run the same
+        computation on it (the slip-ratio and multiple-model estimators' wheelset observer) keep
+        the result here for each other, under a key that says exactly what it depends on."""
+        return self._memo
+
+    def forget(self) -> None:
+        """Drop the channel means and the :attr:`memo` (a block fed again, as the benches and tests
+        do, is then computed again: only the estimators of one push share them)."""
+        self._means.clear()
+        self._memo.clear()
 
     @property
     def duration_s(self) -> float:

@@ -29,6 +29,7 @@ import numpy as np
 
 from estimator.estimation.base import MIN_RATE_HZ, Indication, SampleBlock, abstain
 from estimator.estimation.calibration import CalibrationTable
+from estimator.estimation.numpy_scalars import np_clip, np_mean
 from estimator.estimation.signals import StreamingFilter, bandpass_sos
 from estimator.estimation.windows import MovingMeanSquare
 from estimator.vehicles.params import VehicleParams
@@ -76,7 +77,8 @@ class WindowedEstimator:
     creep forces of a bogie whose wheelsets cannot steer radially use part of the adhesion (at
     R = 3 km about 40 % of μQ at μ = 0.15), so in a curve the vehicle behaves as on lower μ and
     the straight-track calibration reads too low a μ. Hence abstention below R = 2 km and a
-    quality that falls with curvature; a curvature axis in the calibration would be the cure.
+    quality that falls with curvature. The calibration's curvature axis
+    (docs/estimators/curvature.md) corrects the calibrated μ per curve level and speed.
     """
 
     name: ClassVar[str] = "windowed"
@@ -166,7 +168,7 @@ class WindowedEstimator:
         self._curvatures.append(kappa)
         if len(self._speeds) < self.window_s:
             return [abstain(centre, "window", speed_mps=speed)]
-        v = float(np.mean(self._speeds))
+        v = np_mean(self._speeds)
         statistic, q_signal, reason = self._statistic(v)
         if reason is not None:
             return [abstain(centre, reason, statistic=statistic, speed_mps=v)]
@@ -177,7 +179,7 @@ class WindowedEstimator:
         # curvature beyond what the gyros' biases could fake (2 σ of the mean of n gyros)
         n_gyros = max(1, sum(c in block.channels for c in YAW_GYROS))
         dead = 2.0 * GYRO_BIAS_SIGMA / math.sqrt(n_gyros) / v
-        kappa_w = max(0.0, abs(float(np.mean(self._curvatures))) - dead)
+        kappa_w = max(0.0, abs(np_mean(self._curvatures)) - dead)
         q_curve = 1.0 / (1.0 + (kappa_w * self.curve_quality_radius_m) ** 2)
         q = q_signal * q_speed * q_curve
         if self.table is None:
@@ -189,16 +191,17 @@ class WindowedEstimator:
             return [abstain(centre, "excitation", statistic=statistic, speed_mps=v)]
         if found.extrapolated:
             q *= 0.5
-        return [Indication(centre, statistic, found.mu, float(np.clip(q, 0.0, 1.0)), None, v)]
+        return [Indication(centre, statistic, found.mu, np_clip(q, 0.0, 1.0), None, v)]
 
     # -- helpers ---------------------------------------------------------------------------
     @staticmethod
     def _block_curvature(block: SampleBlock) -> float:
         """Mean curvature over the block from all yaw gyros present, ``κ = ω̄ / v`` [1/m]."""
-        rates = [float(np.mean(block.channels[c])) for c in YAW_GYROS if c in block.channels]
+        channels = block.channels
+        rates = [block.mean(c) for c in YAW_GYROS if c in channels]
         if not rates or block.speed_mps <= 0:
             return 0.0
-        return float(np.mean(rates)) / float(block.speed_mps)
+        return np_mean(rates) / float(block.speed_mps)
 
 
 class BaselineEstimator(WindowedEstimator):
@@ -238,7 +241,7 @@ class BaselineEstimator(WindowedEstimator):
         self._ay.reset()
 
     def _process(self, block: SampleBlock, in_window: bool) -> None:
-        wz, ay = self._filter(np.vstack([block.channels["b1.wz"], block.channels["b1.ay"]]))
+        wz, ay = self._filter(np.array([block.channels["b1.wz"], block.channels["b1.ay"]]))
         if in_window:
             self._wz.push(wz)
             self._ay.push(ay)

@@ -55,10 +55,14 @@ class CalibrationTable:
         object.__setattr__(self, "mu", m)
         object.__setattr__(self, "statistic", v)
         object.__setattr__(self, "_log_statistic", np.log(v))  # row() runs every second per vehicle
+        # lookup() runs every second per vehicle and estimator: its constant parts, once
+        increasing = bool(v[0, -1] > v[0, 0])
+        object.__setattr__(self, "_increasing", increasing)
+        object.__setattr__(self, "_log_mu", np.log(m) if increasing else np.log(m)[::-1])
 
     @property
     def increasing(self) -> bool:
-        return bool(self.statistic[0, -1] > self.statistic[0, 0])
+        return self._increasing  # type: ignore[attr-defined, no-any-return]
 
     def in_speed_range(self, speed_mps: float, margin: float = 0.1) -> bool:
         lo, hi = self.speed_mps[0], self.speed_mps[-1]
@@ -86,10 +90,10 @@ class CalibrationTable:
         if not (math.isfinite(statistic) and statistic > 0):
             return Lookup(math.nan, False)
         row = np.log(self.row(speed_mps))
-        log_mu = np.log(self.mu)
+        log_mu = self._log_mu  # type: ignore[attr-defined]
         x = math.log(statistic)
-        if not self.increasing:
-            row, log_mu = row[::-1], log_mu[::-1]
+        if not self._increasing:  # type: ignore[attr-defined]
+            row = row[::-1]
         extrapolated = x < row[0] or x > row[-1]
         return Lookup(float(np.exp(np.interp(x, row, log_mu))), bool(extrapolated))
 

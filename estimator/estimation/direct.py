@@ -61,6 +61,7 @@ import numpy as np
 from estimator.estimation.base import SampleBlock
 from estimator.estimation.baseline import ACCEL_NOISE_DENSITY, GYRO_NOISE_DENSITY, WindowedEstimator
 from estimator.estimation.calibration import CalibrationTable
+from estimator.estimation import signals as _signals
 from estimator.estimation.signals import DelayLine, StreamingFilter, bandpass_integrator_sos, bandpass_sos
 from estimator.estimation.windows import MovingMeanSquare
 from estimator.vehicles.params import VehicleParams
@@ -143,31 +144,32 @@ class BogieYawEstimator(WindowedEstimator):
 
     def _setup(self, rate_hz: float) -> None:
         self._yaw = StreamingFilter(bandpass_integrator_sos(rate_hz, *self.yaw_band_hz), n_channels=2)
-        self._acc = StreamingFilter(bandpass_sos(rate_hz, *self.accel_band_hz), n_channels=2)
-        self._exc = StreamingFilter(bandpass_sos(rate_hz, *self.excitation_band_hz), n_channels=1)
+        # w1.ay and b1.ay band-passed, and b1.ay's excitation band: one compiled call per block
+        # (looked up in the signals module, as StreamingFilter does, so the reference can replace it)
+        accel, excitation = bandpass_sos(rate_hz, *self.accel_band_hz), bandpass_sos(rate_hz, *self.excitation_band_hz)
+        self._acc = _signals.SosBank([accel, accel, excitation], [0, 1, 1])
         self._delay = DelayLine(self.spacing_m / self.min_speed_mps * rate_hz)
         w = self.window_s
         self._diff, self._psi1, self._aw, self._ab, self._ae = (MovingMeanSquare(w) for _ in range(5))
 
     def _reset_state(self) -> None:
-        for part in (self._yaw, self._acc, self._exc, self._delay, self._diff, self._psi1, self._aw, self._ab, self._ae):
+        for part in (self._yaw, self._acc, self._delay, self._diff, self._psi1, self._aw, self._ab, self._ae):
             part.reset()
         self.last = {}
 
     def _process(self, block: SampleBlock, in_window: bool) -> None:
         ch = block.channels
-        psi = self._yaw(np.vstack([ch["b1.wz"], ch["b2.wz"]]))
+        psi = self._yaw(np.array([ch["b1.wz"], ch["b2.wz"]]))
         lead = self._delay(psi[0], self.spacing_m / block.speed_mps * block.rate_hz)
         w1 = ch["w1.ay"] if "w1.ay" in ch else np.zeros(block.n_samples)
-        acc = self._acc(np.vstack([w1, ch["b1.ay"]]))
-        exc = self._exc(ch["b1.ay"])
+        acc_w1, acc_b1, exc = self._acc(np.array([w1, ch["b1.ay"]], dtype=np.float64))
         if not in_window:
             return
         ok = np.isfinite(lead)  # the first τ after a reset has no delayed history
         self._diff.push((lead - psi[1])[ok])
         self._psi1.push(lead[ok])
-        self._aw.push(acc[0])
-        self._ab.push(acc[1])
+        self._aw.push(acc_w1)
+        self._ab.push(acc_b1)
         self._ae.push(exc)
 
     def _statistic(self, speed_mps: float) -> tuple[float, float, str | None]:

@@ -58,8 +58,12 @@ def fuse(time_s: float, contributions: Mapping[str, Contribution]) -> FusedEstim
     if not valid:
         return FusedEstimate(time_s, math.nan, 0.0, None, (), own)
     names = sorted(valid)
-    x = np.array([math.log(valid[n].mu) for n in names])
-    sigma = np.array([valid[n].sigma_ln / math.sqrt(min(valid[n].quality, 1.0)) for n in names])
+    xs = [math.log(valid[n].mu) for n in names]
+    sigmas = [valid[n].sigma_ln / math.sqrt(min(valid[n].quality, 1.0)) for n in names]
+    if len(names) < _SCALAR_MAX and len(set(xs)) == len(xs):
+        return _fuse_scalar(time_s, names, xs, sigmas, own)
+    x = np.array(xs)
+    sigma = np.array(sigmas)
     weights = 1.0 / sigma**2
     centre = _weighted_median(x, weights)
     keep = np.abs(x - centre) <= OUTLIER_SIGMAS * sigma
@@ -72,6 +76,59 @@ def fuse(time_s: float, contributions: Mapping[str, Contribution]) -> FusedEstim
         # Inflate by the spread the estimators show, counting the ones dropped as outliers too:
         # a disagreement is a reason for less confidence even when it does not move the value.
         chi2 = float(np.sum(weights * (x - mean) ** 2)) / (len(x) - 1)
+        fused_sigma *= math.sqrt(max(1.0, chi2))
+    confidence = 1.0 / (1.0 + (fused_sigma / HALF_CONFIDENCE_SIGMA) ** 2)
+    mu = math.exp(mean)
+    return FusedEstimate(time_s, mu, confidence, band_of(mu), used, own)
+
+
+#: Up to this many estimators (exclusive) the fusion runs on Python floats (:func:`_fuse_scalar`).
+_SCALAR_MAX = 8
+
+
+def _fuse_scalar(time_s: float, names: list[str], x: list[float], sigma: list[float],
+                 own: Mapping[str, float]) -> FusedEstimate:
+    """:func:`fuse`'s arithmetic on Python floats: the same result, bit for bit (tested).
+
+    numpy's sums of fewer than 8 values add left to right from 0.0, its ``a**2`` is ``a*a``,
+    ``argsort`` of distinct values is the sorted order, ``searchsorted`` the first index whose
+    cumulative weight reaches half; ties in ln μ (left to numpy) could order differently.
+    Five estimators' arrays cost numpy ~20 calls of set-up per second of data.
+    """
+    n = len(x)
+    weights = [1.0 / (s * s) for s in sigma]
+    # weighted median (see _weighted_median)
+    order = sorted(range(n), key=x.__getitem__)
+    cumulative, total = [], 0.0
+    for i in order:
+        total += weights[i]
+        cumulative.append(total)
+    half = 0.5 * cumulative[-1]
+    i = 0
+    while i < n and cumulative[i] < half:
+        i += 1
+    if i + 1 < n and abs(cumulative[i] - half) <= 1e-9 * cumulative[-1]:
+        centre = 0.5 * (x[order[i]] + x[order[i + 1]])
+    else:
+        centre = x[order[i]]
+    keep = [abs(x[k] - centre) <= OUTLIER_SIGMAS * sigma[k] for k in range(n)]
+    if not any(keep):  # everyone disagrees with everyone: trust the most certain
+        most = max(weights)
+        keep = [w == most for w in weights]
+    used = tuple(name for name, k in zip(names, keep) if k)
+    num = den = 0.0
+    for k in range(n):
+        if keep[k]:
+            num += weights[k] * x[k]
+            den += weights[k]
+    mean = num / den
+    fused_sigma = math.sqrt(1.0 / den)
+    if n > 1:
+        spread = 0.0
+        for k in range(n):
+            d = x[k] - mean
+            spread += weights[k] * (d * d)
+        chi2 = spread / (n - 1)
         fused_sigma *= math.sqrt(max(1.0, chi2))
     confidence = 1.0 / (1.0 + (fused_sigma / HALF_CONFIDENCE_SIGMA) ** 2)
     mu = math.exp(mean)

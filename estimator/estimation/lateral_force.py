@@ -68,7 +68,8 @@ from scipy import signal
 from estimator.contact.kalker import creep_coefficients, wheel_rail_semi_axes
 from estimator.estimation.base import Indication, SampleBlock, abstain, screen
 from estimator.estimation.calibration import CalibrationTable
-from estimator.estimation.signals import StreamingFilter, designed_once
+from estimator.estimation import signals as _signals
+from estimator.estimation.signals import SosBank, designed_once
 from estimator.sensors import MEMS, SensorGrade
 from estimator.vehicles.params import VehicleParams
 
@@ -135,6 +136,16 @@ def _impulse_response(sections: bytes, n_sections: int, rate_hz: float, seconds:
     return signal.sosfilt(sos, impulse)
 
 
+#: The observer's filters: (output, input row: 0 w1.ay, 1 b1.ay, 2 b1.wz, 3 w1.wz, integrators).
+_BANK_OUTPUTS: tuple[tuple[str, int, int], ...] = (
+    ("a_w", 0, 0), ("v_w", 0, 1), ("y_w", 0, 2), ("v_b", 1, 1), ("y_b", 1, 2),
+    ("r_b", 2, 0), ("psi_b", 2, 1), ("psi_w", 3, 1))
+
+
+#: Token of an observer whose filters start from scratch (see WheelsetObserver.process).
+_FRESH = "fresh"
+
+
 def kalker_f22(vehicle: VehicleParams) -> float:
     """Kalker's lateral creep coefficient f22 = G a b C22 of the static wheel load [N] (per wheel)."""
     prof = vehicle.profile
@@ -176,7 +187,8 @@ class WheelsetObserver:
     """Streaming band-passed kinematics and lumped lateral force of the leading wheelset.
 
     Shared by :class:`LateralForceEstimator` and the multiple-model estimator. Filters keep their
-    state between blocks (``StreamingFilter``); a change of sample rate rebuilds them.
+    state between blocks (one :class:`~estimator.estimation.signals.SosBank`); a change of
+    sample rate rebuilds them.
 
     Parameters
     ----------
@@ -197,23 +209,25 @@ class WheelsetObserver:
         self.c = 2.0 * vehicle.primary.c_y
         self.a = vehicle.bogie_semi_wheelbase
         self.rate_hz: float | None = None
-        self._filters: dict[str, StreamingFilter] = {}
+        self._bank: SosBank | None = None
         self._floor_terms: dict[str, float] = {}
+        # What the filters' state is the result of: _FRESH, or the token left by the last block.
+        self._token: object = _FRESH
 
     def reset(self) -> None:
-        for f in self._filters.values():
-            f.reset()
+        if self._bank is not None:
+            self._bank.reset()
+        self._token = _FRESH
 
     def _build(self, rate_hz: float) -> None:
         self.rate_hz = rate_hz
+        self._token = _FRESH
         sos = {n: _integrator_chain_sos(rate_hz, n) for n in (0, 1, 2)}
-        # w1.ay -> (acc, vel, pos); b1.ay -> (vel, pos); b1.wz -> (rate, angle); w1.wz -> angle
-        self._filters = {
-            "w_acc": StreamingFilter(sos[0]), "w_vel": StreamingFilter(sos[1]), "w_pos": StreamingFilter(sos[2]),
-            "b_vel": StreamingFilter(sos[1]), "b_pos": StreamingFilter(sos[2]),
-            "bz_rate": StreamingFilter(sos[0]), "bz_ang": StreamingFilter(sos[1]),
-            "wz_ang": StreamingFilter(sos[1]),
-        }
+        # All eight filters in one compiled call per block (each as its own StreamingFilter would
+        # run it): the rows of _BANK_OUTPUTS, from the input rows w1.ay, b1.ay, b1.wz, w1.wz.
+        # (looked up in the signals module at build time, as StreamingFilter does: the equivalence
+        # test swaps it for the scipy reference there)
+        self._bank = _signals.SosBank([sos[n] for _, _, n in _BANK_OUTPUTS], [row for _, row, _ in _BANK_OUTPUTS])
         h = {n: _energy(s, rate_hz) for n, s in sos.items()}
         per_sample = 0.5 * rate_hz  # white noise of one-sided density n has variance n² f_s / 2 per sample
         na_w, na_b, ng = self.grade.accel_axlebox.noise_density, self.grade.accel.noise_density, self.grade.gyro.noise_density
@@ -246,16 +260,32 @@ class WheelsetObserver:
         """Filter one block (channels :attr:`CHANNELS` must be present; rate ≥ 100 Hz)."""
         if self.rate_hz != block.rate_hz:
             self._build(block.rate_hz)
-        f = self._filters
+        assert self._bank is not None
+        # The slip-ratio and multiple-model estimators each have an observer, fed the same blocks
+        # and reset together: the second to see a block takes the first's result, and its filter
+        # state, when its own state has the same history (the same token: both fresh, or both
+        # left by the same earlier block). Anything else computes, as if alone.
+        if type(self._bank) is not SosBank:  # the equivalence test's scipy reference: each observer its own
+            return self._filter(block)
+        key = ("wheelset_observer", self.m, self.k, self.c, self.a, self.rate_hz, self._token)
+        shared = block.memo.get(key)
+        if shared is not None:
+            signals, state, self._token = shared  # type: ignore[misc]
+            self._bank.set_state(state)
+            return signals  # type: ignore[no-any-return]
+        signals = self._filter(block)
+        self._token = object()
+        block.memo[key] = (signals, self._bank.state(), self._token)
+        return signals
+
+    def _filter(self, block: SampleBlock) -> WheelsetSignals:
+        assert self._bank is not None
         ch = block.channels
-        wy = np.asarray(ch["w1.ay"], dtype=np.float64)
-        by = np.asarray(ch["b1.ay"], dtype=np.float64)
-        bz = np.asarray(ch["b1.wz"], dtype=np.float64)
-        wz = np.asarray(ch["w1.wz"], dtype=np.float64)
-        a_w, v_w, y_w = f["w_acc"](wy), f["w_vel"](wy), f["w_pos"](wy)
-        v_b, y_b = f["b_vel"](by), f["b_pos"](by)
-        r_b, psi_b = f["bz_rate"](bz), f["bz_ang"](bz)
-        psi_w = f["wz_ang"](wz)
+        inputs = np.array([ch["w1.ay"], ch["b1.ay"], ch["b1.wz"], ch["w1.wz"]], dtype=np.float64)
+        if inputs.shape[1] == 0:
+            a_w = v_w = y_w = v_b = y_b = r_b = psi_b = psi_w = inputs[0]
+        else:
+            a_w, v_w, y_w, v_b, y_b, r_b, psi_b, psi_w = self._bank(inputs)
         y_bp = y_b + self.a * psi_b
         v_bp = v_b + self.a * r_b
         force = self.m * a_w + self.k * (y_w - y_bp) + self.c * (v_w - v_bp)
@@ -268,7 +298,7 @@ def curve_radius(block: SampleBlock, channel: str = "b1.wz") -> float:
 
     A MEMS gyro bias of 0.2 °/s reads as R ≈ 16 km at 200 km/h, far above the abstention limit.
     """
-    rate = abs(float(np.mean(block.channels[channel])))
+    rate = abs(block.mean(channel))
     return math.inf if rate == 0.0 else block.speed_mps / rate
 
 
@@ -345,15 +375,16 @@ class LateralForceEstimator:
                            float(sig.force @ sig.force), sig.force.size, block.speed_mps * block.duration_s,
                            block.duration_s, float(kin @ sig.psi_w)))
         t_end = block.t0_s + block.duration_s
-        duration = sum(s[6] for s in self._sums)
+        columns = list(zip(*self._sums))  # each window sum adds the seconds in order, as sum() over them did
+        duration = sum(columns[6])
         t_centre = t_end - 0.5 * duration
-        speed = sum(s[5] for s in self._sums) / duration
+        speed = sum(columns[5]) / duration
         if len(self._sums) < WINDOW_S:
             return [abstain(t_centre, "window", speed_mps=speed)]
         if curve_radius(block) < MIN_RADIUS_M:
             return [abstain(t_centre, "curve", speed_mps=speed)]
-        n = sum(s[4] for s in self._sums)
-        ms_xi, ms_kin, ms_psi, ms_f = (sum(s[i] for s in self._sums) / n for i in range(4))
+        n = sum(columns[4])
+        ms_xi, ms_kin, ms_psi, ms_f = (sum(columns[i]) / n for i in range(4))
         floor_kin, floor_psi = self.observer.kinematic_floors(speed)
         floor_f, floor_xi = self.observer.noise_floor(speed)
         q_kin, q_psi = snr_quality(ms_kin, floor_kin), snr_quality(ms_psi, floor_psi)
@@ -365,7 +396,7 @@ class LateralForceEstimator:
         # a rolling wheelset's ẏ/V and ψ are positively correlated at every adhesion level (≥ 0.2 at
         # μ = 0.038 in the simulator); a clearly negative correlation means a lateral axis is
         # mirrored (e.g. a wrong leading-end mapping), which would read as extreme sliding
-        rho = sum(s[7] for s in self._sums) / n / math.sqrt(ms_kin * ms_psi)
+        rho = sum(columns[7]) / n / math.sqrt(ms_kin * ms_psi)
         if rho < -0.2:
             return [abstain(t_centre, "channels", speed_mps=speed)]
         # the creepage's noise is the accelerometer's (through ẏ/V) plus the gyro's (through ψ)

@@ -54,6 +54,7 @@ from scipy import fft, linalg, signal
 
 from estimator.estimation.base import MIN_RATE_HZ, Indication, SampleBlock, abstain
 from estimator.estimation.calibration import CalibrationTable
+from estimator.estimation.numpy_scalars import np_clip, np_mean
 from estimator.estimation.signals import SosBank
 from estimator.estimation.wheelset_model import WheelsetModel, leading_wheelset_model
 from estimator.estimation.windows import MovingMeanSquare
@@ -125,17 +126,23 @@ def band_periodogram(x: FloatArray, rate_hz: float) -> FloatArray:
     low-frequency motion (``|2 sin(π f/f_s)|``: ×0.13 at 4 Hz, ×1.6 at 58 Hz at 200 Hz) so that
     window leakage of the dynamics cannot fill the band; the factor is divided out per bin.  The
     one-sided density ``S`` is converted to per-sample variance ``S f_s / 2``.
+
+    ``x`` is one channel (n,) or several, one per row (k, n): each row's result is the one it
+    gives alone (bit for bit, tested); one call for the estimator's four channels saves the
+    per-call cost of a dozen numpy functions on 200 samples.
     """
     x = np.asarray(x, np.float64)
     d = np.diff(x)
-    if d.size < 8:  # too short for a band: scipy's own handling of tiny segments
+    if d.shape[-1] < 8:  # too short for a band: scipy's own handling of tiny segments
+        if d.ndim > 1:
+            return np.array([band_periodogram(row, rate_hz) for row in x])
         f, p = signal.welch(d, fs=rate_hz, nperseg=d.size, detrend="constant")
         band = (f >= NOISE_BAND[0] * rate_hz) & (f <= NOISE_BAND[1] * rate_hz)
         return p[band] / (2 * np.sin(np.pi * f[band] / rate_hz)) ** 2 * rate_hz / 2
     # The same one-segment Welch estimate (Hann, constant detrend, one-sided density), computed
     # directly: scipy.signal.welch's set-up costs ten times the FFT of 200 samples.
-    window, scale, band, whitening = _periodogram_plan(d.size, float(rate_hz))
-    spectrum = fft.rfft((d - d.mean()) * window)[band]
+    window, scale, band, whitening = _periodogram_plan(d.shape[-1], float(rate_hz))
+    spectrum = fft.rfft((d - d.mean(axis=-1, keepdims=True)) * window, axis=-1)[..., band]
     return (spectrum.real**2 + spectrum.imag**2) * scale / whitening * rate_hz / 2
 
 
@@ -159,16 +166,43 @@ def noise_floor(periodograms: list[FloatArray] | FloatArray, rate_hz: float) -> 
     """
     stack = np.atleast_2d(np.asarray(periodograms, np.float64))
     k, n_bins = stack.shape
-    n = int(round(rate_hz))  # blocks are 1 s long; the factor depends only weakly on the length
+    return float(np.median(stack.mean(axis=0))) / _noise_floor_bias(rate_hz, k, n_bins)
+
+
+def noise_floors(stack: FloatArray, rate_hz: float) -> list[float]:
+    """:func:`noise_floor` of several channels at once: ``stack`` (channels, seconds, bins).
+
+    The same floats as ``[noise_floor(stack[c], rate_hz) for c ...]`` (tested): the seconds are
+    averaged in the same order, and the median of a row of a few dozen bins is taken in Python
+    (``np.median``'s set-up is most of its cost at this size).
+    """
+    _, k, n_bins = stack.shape
+    bias = _noise_floor_bias(rate_hz, k, n_bins)
+    out = []
+    for row in stack.mean(axis=1).tolist():
+        if any(map(math.isnan, row)):  # NaN: np.median's answer
+            out.append(math.nan)
+            continue
+        row.sort()
+        half = n_bins // 2
+        # np.median: the middle value, or the mean of the two middle ones (0.0 + a + b) / 2
+        median = row[half] if n_bins % 2 else (0.0 + (row[half - 1] + row[half])) / 2
+        out.append(median / bias)
+    return out
+
+
+def _noise_floor_bias(rate_hz: float, k: int, n_bins: int) -> float:
+    """The median's bias for white noise of ``k`` seconds and ``n_bins`` bins (computed once)."""
     key = (float(rate_hz), k, n_bins)
     if key not in _NOISE_FLOOR_BIAS:
+        n = int(round(rate_hz))  # blocks are 1 s long; the factor depends only weakly on the length
         rng = np.random.default_rng(12345)
         meds = []
         for _ in range(64):
             white = np.array([band_periodogram(rng.normal(size=n), rate_hz)[:n_bins] for _ in range(k)])
             meds.append(np.median(white.mean(axis=0)))
         _NOISE_FLOOR_BIAS[key] = float(np.mean(meds))
-    return float(np.median(stack.mean(axis=0))) / _NOISE_FLOOR_BIAS[key]
+    return _NOISE_FLOOR_BIAS[key]
 
 
 class BandPassIntegrator:
@@ -199,7 +233,11 @@ class BandPassIntegrator:
 
     def filter_rows(self, ay: FloatArray, wz: FloatArray) -> FloatArray:
         """The outputs of :meth:`__call__` as rows (n_outputs, n), in the order of :attr:`names`."""
-        return self._bank(np.vstack([ay, wz]))
+        return self._bank(np.array([ay, wz]))
+
+    def filter_block(self, ay_wz: FloatArray) -> FloatArray:
+        """:meth:`filter_rows` of the rows ``[ay; wz]`` (2, n) of one array."""
+        return self._bank(ay_wz)
 
     def __call__(self, ay: FloatArray, wz: FloatArray) -> dict[str, FloatArray]:
         """Band-passed ``y, y', y'', ψ, ψ'`` (and ``ψ''``) [m, m/s, m/s², rad, rad/s, rad/s²]."""
@@ -412,15 +450,33 @@ INPUT_SIGNALS: tuple[str, ...] = ("b1.y", "b1.dy", "b1.psi", "b1.dpsi", "w1.y", 
 
 def _chain(w_int: BandPassIntegrator, b_int: BandPassIntegrator, filt: DiscreteFilter, x0: FloatArray,
            w_prev: FloatArray, channels) -> tuple[FloatArray, dict[str, FloatArray]]:
-    """Band-pass integration of the four channels, then the filter (the whole linear chain)."""
-    w_rows = w_int.filter_rows(channels["w1.ay"], channels["w1.wz"])
-    b_rows = b_int.filter_rows(channels["b1.ay"], channels["b1.wz"])
-    signals = {f"w1.{k}": row for k, row in zip(w_int.names, w_rows, strict=True)}
-    signals |= {f"b1.{k}": row for k, row in zip(b_int.names, b_rows, strict=True)}
-    w = np.empty((w_rows.shape[1], len(INPUT_SIGNALS)))
-    for j, name in enumerate(INPUT_SIGNALS):
-        w[:, j] = signals[name]
+    """Band-pass integration of the four channels, then the filter (the whole linear chain).
+
+    ``channels``: a mapping of the :data:`CHANNELS`, or their rows (4, n) float64 in that order.
+    """
+    if isinstance(channels, np.ndarray):
+        w_rows, b_rows = w_int.filter_block(channels[0:2]), b_int.filter_block(channels[2:4])
+    else:
+        w_rows = w_int.filter_rows(channels["w1.ay"], channels["w1.wz"])
+        b_rows = b_int.filter_rows(channels["b1.ay"], channels["b1.wz"])
+    w_names, b_names = _signal_names("w1", w_int.names), _signal_names("b1", b_int.names)
+    signals = dict(zip(w_names, w_rows, strict=True))
+    signals.update(zip(b_names, b_rows, strict=True))
+    # w = [u; z] per sample: the rows of INPUT_SIGNALS, transposed (one gather, one copy)
+    rows = np.concatenate([w_rows, b_rows])
+    w = np.ascontiguousarray(rows[_input_rows(w_names + b_names)].T)
     return _recursion(filt.phi, filt.g0, filt.g1, w, x0, w_prev), signals
+
+
+@functools.lru_cache(maxsize=8)
+def _signal_names(body: str, names: tuple[str, ...]) -> tuple[str, ...]:
+    return tuple(f"{body}.{k}" for k in names)
+
+
+@functools.lru_cache(maxsize=8)
+def _input_rows(names: tuple[str, ...]) -> npt.NDArray[np.intp]:
+    """Positions of :data:`INPUT_SIGNALS` among ``names``."""
+    return np.array([names.index(name) for name in INPUT_SIGNALS], dtype=np.intp)
 
 
 # --------------------------------------------------------------------------- the estimator
@@ -595,11 +651,21 @@ class ModelBasedEstimator:
         propagated with :meth:`noise_gains`.
         """
         num = den = 0.0
-        for channel, window in self._hf.items():
-            lengths = {w.size for w in window}
-            # per-sample variance of the white noise (blocks of unequal length: their mean instead)
-            sigma2 = (noise_floor(list(window), self._rate or 1.0) if len(lengths) == 1
-                      else float(np.mean([noise_floor(w, self._rate or 1.0) for w in window]))) if window else 0.0
+        windows = list(self._hf.values())
+        rate = self._rate or 1.0
+        floors: list[float] | None = None
+        sizes = {w.size for window in windows for w in window}
+        if windows[0] and len(sizes) == 1 and len({len(window) for window in windows}) == 1:
+            # the usual case, every channel's window full of equal blocks: all four floors at once
+            floors = noise_floors(np.array([list(window) for window in windows]), rate)
+        for index, (channel, window) in enumerate(self._hf.items()):
+            if floors is not None:
+                sigma2 = floors[index]
+            else:
+                lengths = {w.size for w in window}
+                # per-sample variance of the white noise (blocks of unequal length: their mean instead)
+                sigma2 = (noise_floor(list(window), rate) if len(lengths) == 1
+                          else float(np.mean([noise_floor(w, rate) for w in window]))) if window else 0.0
             g_num, g_den = self._noise_gain.get(channel, (0.0, 0.0))
             num += sigma2 * g_num
             den += sigma2 * g_den
@@ -629,7 +695,9 @@ class ModelBasedEstimator:
             self._filter = self._designs[key]
             self._filter_speed = v
             self._noise_gain = {}
-        x, signals = _chain(self._w_int, self._b_int, self._filter, self._x, self._w_prev, block.channels)
+        # the four channels as rows of one array: the filters and the noise monitor read them
+        self._inputs = np.array([block.channels[c] for c in CHANNELS], dtype=np.float64)
+        x, signals = _chain(self._w_int, self._b_int, self._filter, self._x, self._w_prev, self._inputs)
         self._x = x[-1].copy()
         self._w_prev = np.array([signals[name][-1] for name in INPUT_SIGNALS])
         return x, signals
@@ -665,14 +733,15 @@ class ModelBasedEstimator:
         num, den = self._pair(x, signals)
         self._num.push(num)
         self._den.push(den)
-        for channel, window in self._hf.items():
-            window.append(band_periodogram(block.channels[channel], block.rate_hz))
+        rows = band_periodogram(self._inputs, block.rate_hz)
+        for row, window in zip(rows, self._hf.values(), strict=True):
+            window.append(row)
         if not self._noise_gain:
             key = (block.rate_hz, self._filter_speed)
             if key not in self._gains_cache:
                 self._gains_cache[key] = self.noise_gains(self._filter_speed, block.rate_hz)
             self._noise_gain = self._gains_cache[key]
-        kappa = abs(float(np.mean(block.channels["b1.wz"]))) / block.speed_mps
+        kappa = abs(block.mean("b1.wz")) / block.speed_mps
         self._speeds.append(block.speed_mps)
         self._curve.append(kappa > 1.0 / self.min_curve_radius_m)
         self._kappa.append(kappa)
@@ -682,7 +751,7 @@ class ModelBasedEstimator:
         return [self._indication(centre)]
 
     def _indication(self, centre: float) -> Indication:
-        speed = float(np.mean(self._speeds))
+        speed = np_mean(self._speeds)
         num2, den2 = self._num.value, self._den.value
         noise_num, noise_den = self.noise_power() if self.debias else (0.0, 0.0)
         snr = 1.0 - noise_num / num2 if num2 > 0 else 0.0
@@ -716,10 +785,10 @@ class ModelBasedEstimator:
         100 km/h: 0.9 and 0.6).
         """
         spread = (max(self._speeds) - min(self._speeds)) / max(speed_mps, 1e-9) if self._speeds else 1.0
-        steady = float(np.clip(1.0 - spread / 0.2, 0.0, 1.0))
+        steady = np_clip(1.0 - spread / 0.2, 0.0, 1.0)
         kappa = max(self._kappa) if self._kappa else 0.0
-        straight = float(np.clip(1.0 - (kappa * self.soft_curve_radius_m) ** 2, 0.0, 1.0))
-        return float(np.clip(snr, 0.0, 1.0) * steady * straight)
+        straight = np_clip(1.0 - (kappa * self.soft_curve_radius_m) ** 2, 0.0, 1.0)
+        return np_clip(snr, 0.0, 1.0) * steady * straight
 
 
 class ModelBasedForceEstimator(ModelBasedEstimator):

@@ -284,6 +284,60 @@ def _bank_kernel(z: np.ndarray, u: np.ndarray, phi: np.ndarray, gamma: np.ndarra
             steps[k, h] = d
 
 
+@numba.njit(cache=True)
+def _bank_quad_kernel(z: np.ndarray, u: np.ndarray, phi: np.ndarray, gamma: np.ndarray, gain: np.ndarray,
+                      s_inv: np.ndarray, x: np.ndarray, quad: np.ndarray) -> None:  # pragma: no cover - jitted
+    """:func:`_bank_kernel` for 3 states and 3 inputs, without the per-sample terms: ``x`` and ``quad`` only.
+
+    The same operations in the same order for every hypothesis and sample (the floats are
+    identical, tested); the hypotheses are independent, so each runs over the whole block in
+    turn with its matrices and state in registers instead of being reloaded every sample.
+    """
+    n = z.shape[0]
+    for h in range(phi.shape[0]):
+        p00, p01, p02 = phi[h, 0, 0], phi[h, 0, 1], phi[h, 0, 2]
+        p10, p11, p12 = phi[h, 1, 0], phi[h, 1, 1], phi[h, 1, 2]
+        p20, p21, p22 = phi[h, 2, 0], phi[h, 2, 1], phi[h, 2, 2]
+        c00, c01, c02 = gamma[h, 0, 0], gamma[h, 0, 1], gamma[h, 0, 2]
+        c10, c11, c12 = gamma[h, 1, 0], gamma[h, 1, 1], gamma[h, 1, 2]
+        c20, c21, c22 = gamma[h, 2, 0], gamma[h, 2, 1], gamma[h, 2, 2]
+        k00, k01, k10, k11, k20, k21 = gain[h, 0, 0], gain[h, 0, 1], gain[h, 1, 0], gain[h, 1, 1], gain[h, 2, 0], gain[h, 2, 1]
+        s00, s01, s10, s11 = s_inv[h, 0, 0], s_inv[h, 0, 1], s_inv[h, 1, 0], s_inv[h, 1, 1]
+        x0, x1, x2 = x[h, 0], x[h, 1], x[h, 2]
+        q = quad[h]
+        for k in range(n):
+            u0, u1, u2 = u[k, 0], u[k, 1], u[k, 2]
+            a0 = 0.0
+            a0 += p00 * x0
+            a0 += p01 * x1
+            a0 += p02 * x2
+            a0 += c00 * u0
+            a0 += c01 * u1
+            a0 += c02 * u2
+            a1 = 0.0
+            a1 += p10 * x0
+            a1 += p11 * x1
+            a1 += p12 * x2
+            a1 += c10 * u0
+            a1 += c11 * u1
+            a1 += c12 * u2
+            a2 = 0.0
+            a2 += p20 * x0
+            a2 += p21 * x1
+            a2 += p22 * x2
+            a2 += c20 * u0
+            a2 += c21 * u1
+            a2 += c22 * u2
+            n0 = z[k, 0] - a0
+            n1 = z[k, 1] - a1
+            x0 = a0 + k00 * n0 + k01 * n1
+            x1 = a1 + k10 * n0 + k11 * n1
+            x2 = a2 + k20 * n0 + k21 * n1
+            q += n0 * (s00 * n0 + s01 * n1) + n1 * (s10 * n0 + s11 * n1)
+        x[h, 0], x[h, 1], x[h, 2] = x0, x1, x2
+        quad[h] = q
+
+
 def run_bank(bank: FilterBank, z: FloatArray, u: FloatArray, x: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Fast path: all hypotheses over one block.
 
@@ -406,6 +460,7 @@ class MultipleModelEstimator:
         self._warm = 0
         self._rate: float | None = None
         self._nominal = int(np.argmin(np.abs(np.log(self.slope_factors / NOMINAL_SLOPE))))
+        self._log_slopes = np.log(self.slope_factors)
         #: Hypothesis probabilities of the last full window.
         self.probabilities: FloatArray = np.full(self.slope_factors.size, np.nan)
         #: RMS normalised innovation of the nominal dry filter over the last window (paper 001's error).
@@ -441,7 +496,11 @@ class MultipleModelEstimator:
         bank = self.bank(block.speed_mps, block.rate_hz)
         z = np.column_stack([sig.y_w, sig.v_w])
         u = np.column_stack([sig.psi_w, sig.y_bp, sig.v_bp])
-        quad, _ = run_bank(bank, z, u, self._x)
+        quad = np.zeros(bank.phi.shape[0])  # run_bank without the per-sample log-likelihoods (unused here)
+        if bank.phi.shape[1:] == (3, 3) and bank.gamma.shape[2] == 3:
+            _bank_quad_kernel(z, u, bank.phi, bank.gamma, bank.gain, bank.s_inv, self._x, quad)
+        else:
+            _bank_kernel(z, u, bank.phi, bank.gamma, bank.gain, bank.s_inv, self._x, quad, np.empty((z.shape[0], quad.size)))
         self._warm += 1
         if self._warm <= WARMUP_S:
             return [abstain(t_mid, "window", speed_mps=block.speed_mps)]
@@ -450,19 +509,20 @@ class MultipleModelEstimator:
                            float(sig.force @ sig.force), block.speed_mps * block.duration_s, block.duration_s,
                            float(kin @ kin), float(sig.psi_w @ sig.psi_w)))
         t_end = block.t0_s + block.duration_s
-        duration = sum(s[6] for s in self._sums)
+        columns = list(zip(*self._sums))  # each window sum adds the seconds in order, as sum() over them did
+        duration = sum(columns[6])
         t_centre = t_end - 0.5 * duration
-        speed = sum(s[5] for s in self._sums) / duration
+        speed = sum(columns[5]) / duration
         if len(self._sums) < WINDOW_S:
             return [abstain(t_centre, "window", speed_mps=speed)]
         if curve_radius(block) < MIN_RADIUS_M:
             return [abstain(t_centre, "curve", speed_mps=speed)]
-        n = sum(s[1] for s in self._sums)
-        quad_w = np.sum([s[0] for s in self._sums], axis=0)
-        logdet_w = np.sum([s[2] for s in self._sums], axis=0)
-        ms_f = sum(s[4] for s in self._sums) / n
-        ms_kin = sum(s[7] for s in self._sums) / n
-        ms_psi = sum(s[8] for s in self._sums) / n
+        n = sum(columns[1])
+        quad_w = np.sum(columns[0], axis=0)
+        logdet_w = np.sum(columns[2], axis=0)
+        ms_f = sum(columns[4]) / n
+        ms_kin = sum(columns[7]) / n
+        ms_psi = sum(columns[8]) / n
         floor_f, _ = self.observer.noise_floor(speed)
         floor_kin, floor_psi = self.observer.kinematic_floors(speed)
         # gate on the excitation of the wheelset's motion, not on the creepage: a tiny creepage with
@@ -474,8 +534,9 @@ class MultipleModelEstimator:
         p = tempered_probabilities(quad_w, n, logdet_w, n_eff)
         self.probabilities = p
         self.innovation_ratio = float(math.sqrt(quad_w[self._nominal] / (2.0 * n)))
-        stat = float(math.exp(np.dot(p, np.log(self.slope_factors))))
-        entropy = -float(np.sum(p[p > 0] * np.log(p[p > 0])))
+        stat = float(math.exp(np.dot(p, self._log_slopes)))
+        positive = p[p > 0]
+        entropy = -float(np.sum(positive * np.log(positive)))
         concentration = 1.0 - entropy / math.log(p.size)
         quality = (0.5 + 0.5 * concentration) * q_kin * q_psi * (0.5 + 0.5 * snr_quality(ms_f, floor_f))
         return [_calibrated(t_centre, stat, quality, speed, self.table)]

@@ -182,15 +182,24 @@ class SosBank:
             raise ValueError("one input row per filter")
         self._zi_unit = np.stack([unit_steady_state(s) for s in self.sos])  # (n_filters, n_sections, 2)
         self._zi: FloatArray | None = None
+        self._rows_needed = int(self.source.max()) + 1 if self.source.size else 0
 
     def reset(self) -> None:
         self._zi = None
 
+    def state(self) -> FloatArray | None:
+        """A copy of the filters' state (None before the first block)."""
+        return None if self._zi is None else self._zi.copy()
+
+    def set_state(self, state: FloatArray | None) -> None:
+        """Continue from a :meth:`state` (of a bank of the same filters)."""
+        self._zi = None if state is None else state.copy()
+
     def __call__(self, inputs: FloatArray) -> FloatArray:
         """Filter the next block: ``inputs`` (n_rows, n) float64 → outputs (n_filters, n)."""
         data = inputs if inputs.dtype == np.float64 and inputs.flags.c_contiguous else np.ascontiguousarray(inputs, dtype=np.float64)
-        if self.source.size and self.source.max() >= data.shape[0]:
-            raise ValueError(f"expected at least {self.source.max() + 1} input rows, got {data.shape[0]}")
+        if self._rows_needed > data.shape[0]:
+            raise ValueError(f"expected at least {self._rows_needed} input rows, got {data.shape[0]}")
         out = np.empty((self.sos.shape[0], data.shape[1]))
         if data.shape[1] == 0:
             return out
@@ -287,19 +296,30 @@ def fractional_delay(x: npt.ArrayLike, delay_samples: float) -> FloatArray:
     data = np.asarray(x, dtype=np.float64)
     if not delay_samples >= 0:
         raise ValueError("delay must be non-negative")
+    return _delayed_tail(data, delay_samples, 0)
+
+
+def _delayed_tail(data: FloatArray, delay_samples: float, start: int) -> FloatArray:
+    """``fractional_delay(data, delay_samples)[start:]``, computing only those samples."""
     n = data.size
-    out = np.full(n, np.nan)
-    if n == 0:
+    out = np.full(n - start, np.nan)
+    if n == start:
         return out
     whole = math.floor(delay_samples)
     frac = math.ceil(delay_samples) - delay_samples  # t = n - D = (n - ceil D) + frac
     base = whole if frac == 0.0 else whole + 1
-    i = np.arange(n) - base  # floor(t) for every output sample
     if frac == 0.0:
+        i = np.arange(start, n) - base  # floor(t) for every output sample
         ok = i >= 0
         out[ok] = data[i[ok]]
         return out
     w = lagrange4_weights(frac)
+    m = n - start
+    first = start - base  # i[0]; i runs first .. first + m - 1
+    if first >= 1 and first + m + 1 <= n - 1:  # the streaming case: every sample has its 4 points
+        a = first - 1
+        return w[0] * data[a:a + m] + w[1] * data[a + 1:a + 1 + m] + w[2] * data[a + 2:a + 2 + m] + w[3] * data[a + 3:a + 3 + m]
+    i = np.arange(start, n) - base
     cubic = (i >= 1) & (i + 2 <= n - 1)
     ic = i[cubic]
     out[cubic] = w[0] * data[ic - 1] + w[1] * data[ic] + w[2] * data[ic + 1] + w[3] * data[ic + 2]
@@ -336,6 +356,6 @@ class DelayLine:
             raise ValueError(f"delay {delay_samples} outside 0..{self.max_delay_samples}")
         h = self._history.size
         joined = np.concatenate([self._history, block])
-        y = fractional_delay(joined, delay_samples)[h:]
+        y = _delayed_tail(joined, delay_samples, h)  # = fractional_delay(joined, delay_samples)[h:]
         self._history = joined[-self._keep :]
         return y

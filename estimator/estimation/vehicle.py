@@ -8,13 +8,15 @@ window; each other estimator contributes its value nearest that time.
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass, replace
+from operator import attrgetter, itemgetter
 
 from estimator.estimation.base import Estimator, Indication, SampleBlock
 from estimator.estimation.calibration_set import CalibrationSet
+from estimator.estimation.curvature import CurvatureTrack
 from estimator.estimation.fusion import Contribution, FusedEstimate, fuse
+from estimator.estimation.history import NearestHistory
 from estimator.vehicles.params import VehicleParams
 
 HISTORY = 24  # indications kept per estimator, seconds
@@ -23,6 +25,8 @@ SENSOR_HEALTH = "sensor_health"
 MATCH_TOLERANCE_S = 0.75
 
 EstimatorFactory = Callable[[VehicleParams, object], Estimator]
+_TIME_OF = attrgetter("time_s")
+_FIRST = itemgetter(0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -45,8 +49,11 @@ class VehicleEstimators:
         self._estimators = {s.name: s.factory(vehicle, tables[s.name].table if s.name in tables else None) for s in specs}
         self._calibration = {s.name: tables.get(s.name) for s in specs}
         self._lag = max(s.window_s for s in specs) / 2.0
-        self._history: dict[str, deque[Indication]] = {s.name: deque(maxlen=HISTORY) for s in specs}
-        self._speeds: deque[tuple[float, float]] = deque(maxlen=HISTORY)
+        # nearest-in-time lookups by binary search (the same entry min() over them would pick)
+        self._history: dict[str, NearestHistory[Indication]] = {s.name: NearestHistory(HISTORY, _TIME_OF) for s in specs}
+        self._speeds: NearestHistory[tuple[float, float]] = NearestHistory(HISTORY, _FIRST)
+        self._windows = {s.name: s.window_s for s in specs}
+        self._curvature = CurvatureTrack(HISTORY)  # the curvature axis of the calibration
         self._first_t0: float | None = None
         self._next_s = math.inf
         #: Each estimator's indications from the latest push (calibration reads the statistics).
@@ -62,6 +69,7 @@ class VehicleEstimators:
         for history in self._history.values():
             history.clear()
         self._speeds.clear()
+        self._curvature.reset()
         self._first_t0 = None
         self._next_s = math.inf
 
@@ -78,6 +86,7 @@ class VehicleEstimators:
             ``"sensor_health"``) and restarts its windows, while the others, and the fusion of
             what remains, carry on.
         """
+        block.forget()  # what its estimators share, computed for this vehicle's push only
         dropped = frozenset(unusable) & block.channels.keys()
         if dropped:
             block = SampleBlock(block.t0_s, block.rate_hz, block.speed_mps,
@@ -92,6 +101,7 @@ class VehicleEstimators:
             self._first_t0 = block.t0_s
             self._next_s = block.t0_s + self._lag  # first centre once the longest window is full
         end = block.t0_s + block.duration_s
+        self._curvature.push(block)
         self._speeds.append((block.t0_s + block.duration_s / 2, block.speed_mps))
         # One fused estimate per second of data, whatever the frame length: every second of the
         # grid whose longest window has now been completed.
@@ -103,23 +113,31 @@ class VehicleEstimators:
         return fused
 
     def speed_at(self, time_s: float) -> float:
-        if not self._speeds:
-            return math.nan
-        return min(self._speeds, key=lambda item: abs(item[0] - time_s))[1]
+        nearest = self._speeds.nearest(time_s)
+        return math.nan if nearest is None else nearest[1]
 
     def _contribution(self, name: str, when: float) -> Contribution:
         history = self._history[name]
-        nearest = min(history, key=lambda i: abs(i.time_s - when), default=None)
+        nearest = history.nearest(when)
         calibration = self._calibration[name]
         if calibration is None or nearest is None or abs(nearest.time_s - when) > MATCH_TOLERANCE_S or not math.isfinite(nearest.mu):
             return Contribution(math.nan, 0.0, math.nan)
-        bias, sigma = calibration.correction(nearest.mu)
+        bias, sigma = calibration.correction(
+            nearest.mu, self.curvature_at(nearest.time_s, self._windows[name]), nearest.speed_mps)
         return Contribution(nearest.mu * math.exp(bias), nearest.quality, sigma)
+
+    def curvature_at(self, time_s: float, window_s: float) -> float:
+        """|mean track curvature| the gyros measured over ``time_s ± window_s / 2`` [1/m] (0: within their bias dead band; NaN: no data)."""
+        return self._curvature.mean_abs(time_s, window_s)
+
+    def window_of(self, name: str) -> float:
+        """The window of estimator ``name`` [s]."""
+        return self._windows[name]
 
     def statistics_at(self, when: float) -> Mapping[str, Indication | None]:
         """Each estimator's indication nearest ``when`` (for calibration and diagnostics)."""
         out: dict[str, Indication | None] = {}
         for name, history in self._history.items():
-            nearest = min(history, key=lambda i: abs(i.time_s - when), default=None)
+            nearest = history.nearest(when)
             out[name] = nearest if nearest is not None and abs(nearest.time_s - when) <= MATCH_TOLERANCE_S else None
         return out

@@ -21,22 +21,24 @@ class MovingMeanSquare:
         if window_s < 1:
             raise ValueError("window must be at least one second")
         self.window_s = window_s
-        self._sums: deque[tuple[float, int]] = deque(maxlen=window_s)
+        # per second: sum of squares, and samples (two rings: sum() runs over each in C)
+        self._squares: deque[float] = deque(maxlen=window_s)
+        self._counts: deque[int] = deque(maxlen=window_s)
 
     def push(self, samples: npt.ArrayLike) -> None:
         x = np.asarray(samples, dtype=np.float64)
-        self._sums.append((float(np.dot(x, x)), x.size))
+        self._squares.append(float(np.dot(x, x)))
+        self._counts.append(x.size)
 
     @property
     def full(self) -> bool:
-        return len(self._sums) == self.window_s
+        return len(self._squares) == self.window_s
 
     @property
     def value(self) -> float:
         """Mean square (NaN until any data is in)."""
-        total = sum(s for s, _ in self._sums)
-        count = sum(n for _, n in self._sums)
-        return total / count if count else math.nan
+        count = sum(self._counts)
+        return sum(self._squares) / count if count else math.nan
 
     @property
     def rms(self) -> float:
@@ -44,7 +46,8 @@ class MovingMeanSquare:
         return math.sqrt(value) if math.isfinite(value) else math.nan
 
     def reset(self) -> None:
-        self._sums.clear()
+        self._squares.clear()
+        self._counts.clear()
 
 
 class MovingCovariance:
@@ -65,7 +68,9 @@ class MovingCovariance:
 
     @property
     def correlation(self) -> float:
-        sx, sy, sxx, syy, sxy, n = (sum(t[i] for t in self._terms) for i in range(6))
+        if not self._terms:
+            return math.nan
+        sx, sy, sxx, syy, sxy, n = map(sum, zip(*self._terms))  # each adds in window order, as before
         if n < 2:
             return math.nan
         cov = sxy / n - (sx / n) * (sy / n)

@@ -39,6 +39,7 @@ from estimator.estimation.base import SampleBlock
 from estimator.estimation.baseline import GYRO_NOISE_DENSITY, WindowedEstimator
 from estimator.estimation.calibration import CalibrationTable
 from estimator.estimation.direct import integrated_noise_rms
+from estimator.estimation.numpy_scalars import np_mean
 from estimator.estimation.signals import StreamingFilter, bandpass_integrator_sos, bandpass_sos
 from estimator.estimation.windows import MovingCovariance, MovingMeanSquare
 from estimator.vehicles.params import VehicleParams
@@ -130,7 +131,7 @@ class WheelsetYawCorrelationEstimator(WindowedEstimator):
                 self._filters[pair] = StreamingFilter(sos, n_channels=2)
                 self._cov[pair] = MovingCovariance(self.window_s)
                 self._power[pair] = MovingMeanSquare(self.window_s)
-            a, b = self._filters[pair](np.vstack([block.channels[pair[0]], block.channels[pair[1]]]))
+            a, b = self._filters[pair](np.array([block.channels[pair[0]], block.channels[pair[1]]]))
             if in_window:
                 self._cov[pair].push(a, b)
                 self._power[pair].push(np.concatenate([a, b]))  # mean power of the two channels
@@ -149,10 +150,10 @@ class WheelsetYawCorrelationEstimator(WindowedEstimator):
         else:
             noise = self.gyro_noise_density * math.sqrt(self.band_hz[1] - self.band_hz[0])
             self.last = {f"rho_{p[0][:2]}{p[1][1]}": r for p, r in zip(self._pairs, rhos)}
-            self.last["rate_rms"] = float(np.mean(rms))
+            self.last["rate_rms"] = np_mean(rms)
         if not all(math.isfinite(r) for r in rhos) or min(rms) < 3.0 * noise:
             return math.nan, 0.0, "excitation"
-        statistic = 1.0 - float(np.mean(rhos))
+        statistic = 1.0 - np_mean(rhos)
         # independent noise of two gyros decorrelates a common signal by ≈ σ_n² / σ_s²
         noise_share = (noise / min(rms)) ** 2 / max(statistic, 1e-12)
         q = max(MIN_QUALITY, 1.0 - min(1.0, noise_share))

@@ -242,3 +242,15 @@ def test_slowing_down_never_looks_quiet() -> None:
         per_second.append(data[:, : n * RATE].reshape(len(names), n, RATE).std(axis=2))
     ratio = np.median(per_second[0], axis=1) / per_second[1].min(axis=1)
     assert ratio.max() * 4 < 1.0 / HealthThresholds().quiet_ratio, dict(zip(names, ratio.round(1)))
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_frame_mean_and_std_are_numpys_bit_for_bit(dtype: type) -> None:
+    """The standard deviation reuses the mean (one reduction fewer): still numpy's ``std``."""
+    rng = np.random.default_rng(6)
+    for n in (1, 2, 9, 129, 200, 1000):
+        for order in ("C", "F"):
+            x = np.asarray(rng.normal(rng.normal(), 10.0 ** rng.uniform(-5, 2), (14, n)).astype(dtype), order=order)
+            stats = frame_statistics(x)
+            np.testing.assert_array_equal(stats.mean, x.mean(axis=1, dtype=np.float64))
+            np.testing.assert_array_equal(stats.std, x.std(axis=1, dtype=np.float64))

@@ -129,7 +129,7 @@ def test_warm_up_compiles_the_estimator_kernels_before_any_frame() -> None:
         "from backend.ingest.runtime import warm_up_estimators\n"
         "from backend.pipeline.calibrations import Calibrations\n"
         "from estimator.estimation import model_based, multiple_model\n"
-        "kernels = (model_based._recursion, multiple_model._bank_kernel)\n"
+        "kernels = (model_based._recursion, multiple_model._bank_quad_kernel)\n"
         "before = [len(k.signatures) for k in kernels]\n"
         "seconds = warm_up_estimators(Calibrations.from_paths([]))\n"
         "print(before, [len(k.signatures) for k in kernels], seconds > 0)\n"

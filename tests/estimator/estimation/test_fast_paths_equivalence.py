@@ -60,6 +60,12 @@ class ReferenceSosBank:
     def reset(self) -> None:
         self._zi = None
 
+    def state(self) -> list[np.ndarray] | None:
+        return None if self._zi is None else list(self._zi)  # sosfilt returns new arrays: a shallow copy holds
+
+    def set_state(self, state: list[np.ndarray] | None) -> None:
+        self._zi = None if state is None else list(state)
+
     def __call__(self, inputs: np.ndarray) -> np.ndarray:
         x = np.asarray(inputs, dtype=np.float64)
         if x.shape[1] == 0:
@@ -74,8 +80,13 @@ class ReferenceSosBank:
 
 
 def reference_band_periodogram(x: np.ndarray, rate_hz: float) -> np.ndarray:
-    """The noise monitor's periodogram through ``scipy.signal.welch`` (its first implementation)."""
+    """The noise monitor's periodogram through ``scipy.signal.welch`` (its first implementation).
+
+    Several channels (one per row): one ``welch`` per channel.
+    """
     x = np.asarray(x, np.float64)
+    if x.ndim > 1:
+        return np.array([reference_band_periodogram(row, rate_hz) for row in x])
     f, p = signal.welch(np.diff(x), fs=rate_hz, nperseg=x.size - 1, detrend="constant")
     band = (f >= NOISE_BAND[0] * rate_hz) & (f <= NOISE_BAND[1] * rate_hz)
     return p[band] / (2 * np.sin(np.pi * f[band] / rate_hz)) ** 2 * rate_hz / 2
@@ -194,6 +205,30 @@ def test_band_periodogram_matches_welch(n: int) -> None:
     rng = np.random.default_rng(n)
     x = np.cumsum(rng.normal(size=n)) + rng.normal(size=n)
     np.testing.assert_allclose(model_based.band_periodogram(x, 200.0), reference_band_periodogram(x, 200.0), rtol=RTOL, atol=0)
+
+
+@pytest.mark.parametrize("n", [200, 201, 57, 8])
+def test_band_periodograms_of_several_channels_are_each_channels_own(n: int) -> None:
+    """One call for the model estimator's four channels: each row bit-identical to its own call."""
+    rng = np.random.default_rng(n)
+    for _ in range(50):
+        x = np.cumsum(rng.normal(size=(4, n)), axis=1) * 10.0 ** rng.uniform(-4, 1, (4, 1)) + rng.normal(size=(4, n))
+        rows = model_based.band_periodogram(x, 200.0)
+        for k in range(4):
+            np.testing.assert_array_equal(rows[k], model_based.band_periodogram(x[k], 200.0))
+
+
+def test_noise_floors_of_several_channels_are_each_channels_own() -> None:
+    rng = np.random.default_rng(2)
+    for seconds, bins in ((5, 16), (3, 17), (1, 16), (5, 1)):
+        for _ in range(100):
+            stack = rng.exponential(size=(4, seconds, bins)) * 10.0 ** rng.uniform(-8, 0, (4, 1, 1))
+            if rng.random() < 0.1:
+                stack[rng.integers(4), 0, rng.integers(bins)] = math.nan
+            floors = model_based.noise_floors(stack, 200.0)
+            for k in range(4):
+                expected = model_based.noise_floor(stack[k], 200.0)
+                assert floors[k] == expected or (math.isnan(floors[k]) and math.isnan(expected))
 
 
 def test_a_calibration_row_is_bit_identical_to_interpolating_each_column() -> None:

@@ -59,3 +59,45 @@ def test_two_estimators_that_disagree_give_the_middle_with_low_confidence() -> N
         fused = fuse(1.0, {name: Contribution(values[name], 1.0, 0.2) for name in order})
         assert fused.mu == pytest.approx(math.sqrt(0.05 * 0.4))  # neither end wins
         assert fused.confidence < 0.5 * one.confidence
+
+
+def _same(a: float, b: float) -> bool:
+    return (math.isnan(a) and math.isnan(b)) or (a == b and math.copysign(1.0, a) == math.copysign(1.0, b))
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 5, 7])
+def test_the_scalar_fusion_gives_the_numpy_fusion_bit_for_bit(n: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Python-float arithmetic for a few estimators, numpy arrays for many: the same floats."""
+    import numpy as np
+
+    from estimator.estimation import fusion
+
+    rng = np.random.default_rng(n)
+    cases = []
+    for trial in range(1500):
+        kind = trial % 5
+        mu = np.exp(rng.normal(np.log(0.1), 1.2 if kind == 0 else 0.3, n))
+        if kind == 1:  # weights that put half the total exactly on each side
+            sigma, quality = np.full(n, 0.25), np.ones(n)
+        else:
+            sigma = rng.uniform(0.05, 0.8, n)
+            quality = rng.choice([1.0, 0.5, rng.uniform(1e-3, 2.0)], n)
+        if kind == 2:  # abstentions mixed in
+            mu[rng.random(n) < 0.3] = np.nan
+        if kind == 3:  # everyone far apart: no one within 3 σ of the median
+            mu = 0.1 * np.exp(np.arange(n) * 3.0)
+            sigma = np.full(n, 0.01)
+        cases.append({f"e{i}": Contribution(float(mu[i]), float(quality[i]), float(sigma[i])) for i in range(n)})
+    scalar = [fusion.fuse(1.0, c) for c in cases]
+    monkeypatch.setattr(fusion, "_SCALAR_MAX", 0)  # every case through the numpy path
+    for case, fast in zip(cases, scalar, strict=True):
+        slow = fusion.fuse(1.0, case)
+        assert fast.used == slow.used and fast.band == slow.band
+        assert _same(fast.mu, slow.mu) and _same(fast.confidence, slow.confidence), (case, fast, slow)
+
+
+def test_equal_estimates_take_the_numpy_path() -> None:
+    """Ties in ln μ (two estimators clamped at the same table end) keep numpy's own ordering."""
+    tied = {"a": Contribution(0.02, 1.0, 0.2), "b": Contribution(0.02, 0.5, 0.3), "c": Contribution(0.03, 1.0, 0.2)}
+    fused = fuse(1.0, tied)
+    assert fused.used == ("a", "b", "c") and 0.02 < fused.mu < 0.03

@@ -200,3 +200,54 @@ def test_abstains_when_the_lateral_axis_is_mirrored() -> None:
     mirrored = [SampleBlock(b.t0_s, b.rate_hz, b.speed_mps, {k: (-x if k.endswith(".ay") else x) for k, x in b.channels.items()})
                 for b in _blocks(9)]
     assert [est.push(b)[0].reason for b in mirrored][-1] == "channels"
+
+
+def _noise_blocks(seed: int, n_blocks: int = 12) -> list[SampleBlock]:
+    rng = np.random.default_rng(seed)
+    names = ("w1.ay", "w1.wz", "b1.ay", "b1.wz")
+    return [SampleBlock(float(k), 200.0, 40.0 + k, {c: rng.normal(0.1, 0.3, 200) for c in names}) for k in range(n_blocks)]
+
+
+def _copies(blocks: list[SampleBlock]) -> list[SampleBlock]:
+    """The same samples in new block objects (nothing shared through a block's memo)."""
+    return [SampleBlock(b.t0_s, b.rate_hz, b.speed_mps, dict(b.channels)) for b in blocks]
+
+
+def _signals_equal(a, b) -> bool:  # type: ignore[no-untyped-def]
+    fields = ("force", "creepage", "y_w", "v_w", "psi_w", "y_bp", "v_bp", "a_w")
+    return all(np.array_equal(getattr(a, f), getattr(b, f)) for f in fields)
+
+
+def test_observers_share_a_blocks_filtering_only_when_their_histories_agree() -> None:
+    """The slip-ratio and multiple-model observers filter a block once between them, never across histories."""
+    vehicle = get_vehicle("mbv1")
+    blocks = _noise_blocks(1)
+    solo = WheelsetObserver(vehicle)
+    alone = [solo.process(b) for b in _copies(blocks)]
+    restarted = WheelsetObserver(vehicle)
+    late = [restarted.process(b) for b in _copies(blocks)[5:]]  # what a reset at block 5 must give
+    first, second = WheelsetObserver(vehicle), WheelsetObserver(vehicle)
+    computed = []
+    original = WheelsetObserver._filter
+    try:
+        def counted(self, block):  # type: ignore[no-untyped-def]
+            computed.append(block)
+            return original(self, block)
+
+        WheelsetObserver._filter = counted  # type: ignore[method-assign]
+        for k, block in enumerate(blocks):
+            if k == 5:
+                second.reset()  # histories part: second now starts again, first carries on
+            a, b = first.process(block), second.process(block)
+            assert _signals_equal(a, alone[k])
+            assert _signals_equal(b, alone[k] if k < 5 else late[k - 5])
+    finally:
+        WheelsetObserver._filter = original  # type: ignore[method-assign]
+    # one filtering per block while the histories agree, two from the reset on
+    assert len(computed) == 5 + 2 * 7
+    # and once both restart, they share again
+    first.reset()
+    second.reset()
+    again = _copies(blocks)[:2]
+    assert all(_signals_equal(first.process(b), second.process(b)) for b in again)
+    assert len(again[0].memo) == 1 and len(again[1].memo) == 1

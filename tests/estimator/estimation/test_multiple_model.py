@@ -194,3 +194,21 @@ def test_abstains_on_a_sharp_curve() -> None:
 def test_hypotheses_span_the_kalker_range() -> None:
     assert SLOPE_FACTORS.min() <= 0.025 and SLOPE_FACTORS.max() >= 1.0
     assert np.all(np.diff(np.log(SLOPE_FACTORS)) > 0)
+
+
+def test_the_window_kernel_gives_the_full_kernels_states_and_sums_bit_for_bit() -> None:
+    """push() runs every hypothesis over the block in turn (no per-sample terms): the same floats."""
+    from estimator.estimation.multiple_model import _bank_kernel, _bank_quad_kernel, build_bank
+
+    rng = np.random.default_rng(8)
+    for vehicle_class, speed in (("mbv1", 25.0), ("mk3-bt10", 55.5)):
+        bank = build_bank(get_vehicle(vehicle_class), speed, 200.0)
+        x_full = rng.normal(size=(bank.phi.shape[0], 3)) * 1e-4
+        x_window = x_full.copy()
+        for n in (200, 1, 0, 137):
+            z, u = rng.normal(size=(n, 2)) * 1e-3, rng.normal(size=(n, 3)) * 1e-3
+            quad_full, quad_window = np.zeros(bank.phi.shape[0]), np.zeros(bank.phi.shape[0])
+            _bank_kernel(z, u, bank.phi, bank.gamma, bank.gain, bank.s_inv, x_full, quad_full, np.empty((n, quad_full.size)))
+            _bank_quad_kernel(z, u, bank.phi, bank.gamma, bank.gain, bank.s_inv, x_window, quad_window)
+            np.testing.assert_array_equal(x_window, x_full)
+            np.testing.assert_array_equal(quad_window, quad_full)

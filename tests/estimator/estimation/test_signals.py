@@ -114,3 +114,41 @@ def test_delay_line_streams_like_the_whole_record() -> None:
         line(x[:200], 151.0)
     line.reset()
     assert np.isnan(line(x[:200], 100.4)[:100]).all()
+
+
+def _masked_fractional_delay(x: np.ndarray, delay: float) -> np.ndarray:
+    """The delay as first written (masks over every sample), for the bit-for-bit comparison."""
+    n = x.size
+    out = np.full(n, np.nan)
+    frac = math.ceil(delay) - delay
+    base = math.floor(delay) if frac == 0.0 else math.floor(delay) + 1
+    i = np.arange(n) - base
+    if frac == 0.0:
+        out[i >= 0] = x[i[i >= 0]]
+        return out
+    w = lagrange4_weights(frac)
+    cubic = (i >= 1) & (i + 2 <= n - 1)
+    ic = i[cubic]
+    out[cubic] = w[0] * x[ic - 1] + w[1] * x[ic] + w[2] * x[ic + 1] + w[3] * x[ic + 2]
+    linear = ~cubic & (i >= 0) & (i + 1 <= n - 1)
+    out[linear] = (1.0 - frac) * x[i[linear]] + frac * x[i[linear] + 1]
+    return out
+
+
+def test_the_delay_line_gives_the_whole_record_delay_bit_for_bit() -> None:
+    """Only the new block's samples are computed (and without masks where all have 4 points): the same floats."""
+    from estimator.estimation.signals import _delayed_tail
+
+    rng = np.random.default_rng(4)
+    for delay in (0.0, 0.3, 1.0, 1.7, 2.5, 68.4, 149.99, 150.0):
+        x = rng.normal(size=1000)
+        reference = _masked_fractional_delay(x, delay)
+        np.testing.assert_array_equal(fractional_delay(x, delay), reference)
+        for start in (0, 1, 2, 3, 150, 151, 153, 997, 999, 1000):
+            np.testing.assert_array_equal(_delayed_tail(x, delay, start), reference[start:])
+        if delay < 2.0:
+            continue  # shorter delays interpolate linearly at each block's end: not the whole record's
+        line = DelayLine(150.0)
+        edges = np.cumsum([0, 200, 1, 199, 200, 400])  # blocks of unequal length, one of a single sample
+        streamed = np.concatenate([line(x[a:b], delay) for a, b in zip(edges[:-1], edges[1:])])
+        np.testing.assert_array_equal(streamed, reference)
