@@ -36,6 +36,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -127,17 +128,23 @@ def parse_metrics(text: str) -> tuple[dict[str, float], dict[str, int], dict[str
     for line in text.splitlines():
         if line.startswith("#") or not line.strip():
             continue
-        name, value = line.rsplit(" ", 1)
+        # serve --ingest-workers labels every sample with its worker: counters add up over the
+        # workers, the stage quantiles are serve's own worker's (listed first)
+        name, value = _WORKER_LABEL.sub("", line.rsplit(" ", 1)[0]).replace("{}", ""), line.rsplit(" ", 1)[1]
         if name.startswith('adhesion_frames_total{outcome="'):
-            counters[name.split('"')[1]] = float(value)
+            counters[name.split('"')[1]] = counters.get(name.split('"')[1], 0.0) + float(value)
         elif name.startswith('adhesion_frames_rejected_total{reason="'):
-            rejected[name.split('"')[1]] = int(float(value))
+            rejected[name.split('"')[1]] = rejected.get(name.split('"')[1], 0) + int(float(value))
         elif name.startswith("adhesion_stage_seconds{"):
             labels = dict(part.split("=") for part in name[name.index("{") + 1 : -1].split(","))
-            stages[f'{labels["stage"].strip(chr(34))} p{float(labels["quantile"].strip(chr(34))) * 100:g}'] = float(value)
+            stages.setdefault(f'{labels["stage"].strip(chr(34))} p{float(labels["quantile"].strip(chr(34))) * 100:g}', float(value))
         elif name in ("adhesion_frames_received_total", "adhesion_ingest_queue_depth", "adhesion_estimates_stored_total"):
-            counters[name.removeprefix("adhesion_")] = float(value)
+            key = name.removeprefix("adhesion_")
+            counters[key] = counters.get(key, 0.0) + float(value)
     return counters, rejected, stages
+
+
+_WORKER_LABEL = re.compile(r'worker="[^"]*",?')
 
 
 def get_metrics(http_port: int) -> tuple[dict[str, float], dict[str, int], dict[str, float]]:
