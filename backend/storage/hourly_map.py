@@ -1,7 +1,7 @@
-"""One local hour of one local day: the daily map's hour-of-day view, from ``rollup_segment_hour``.
+"""One local hour of one local day: the daily map's hour-of-day view, from the day rows' hours.
 
-Low adhesion peaks at dawn (dew), so the daily map can be read hour by hour. The hour rollups
-keep counts and a μ histogram per segment × local day × local hour × direction; the number of
+Low adhesion peaks at dawn (dew), so the daily map can be read hour by hour. Each day row keeps
+counts and a μ histogram per local hour (``hour_stats``, backend/storage/hour_stats.py); the number of
 distinct vehicles is not kept there (distinct counts do not add), so it is counted from the
 passes that entered the segment in that hour.
 """
@@ -12,12 +12,13 @@ import datetime as dt
 from collections import defaultdict
 from zoneinfo import ZoneInfo
 
+import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from backend.storage import histogram
+from backend.storage import hour_stats, rollup_cumulative
 from backend.storage.maps_store import DailyRow, baselines
-from backend.storage.models import Pass, Segment, SegmentHourRollup
+from backend.storage.models import Pass, Segment, SegmentDayRollup
 
 
 def hour_window(day: dt.date, hour: int, zone: ZoneInfo) -> tuple[dt.datetime, dt.datetime]:
@@ -34,23 +35,27 @@ def daily_hour(session: Session, day: dt.date, hour: int, direction: str, thresh
     ``low_hours`` is ``[hour]`` when that hour's p10 μ is below ``threshold``, else empty; the
     baseline (days observed and low around this date in earlier years) is the daily one.
     """
+    r = SegmentDayRollup
     rows = session.execute(
-        select(SegmentHourRollup, Segment)
-        .join(Segment, Segment.segment_id == SegmentHourRollup.segment_id)
-        .where(SegmentHourRollup.local_day == day, SegmentHourRollup.hour == hour, SegmentHourRollup.direction == direction)
+        select(r.segment_id, r.hour_stats, Segment)
+        .join(Segment, Segment.segment_id == r.segment_id)
+        .where(r.local_day == day, r.direction == direction, r.observed_hours.op("&")(1 << hour) != 0)
         .order_by(Segment.line_id, Segment.from_m)
     ).all()
-    ids = [r.Segment.segment_id for r in rows]
+    if not rows:
+        return []
+    ids = [row.segment_id for row in rows]
     vehicles = vehicles_in_hour(session, ids, day, hour, direction, zone)
     baseline = baselines(session, ids, day, direction, threshold)
+    found = [hour_stats.observed_hour(blob, hour, f"{segment_id} {day} {direction}") for segment_id, blob, _ in rows]
+    counts = np.stack([stats.counts for stats in found])
+    p10, median = rollup_cumulative.quantile_rows(counts, 0.1), rollup_cumulative.quantile_rows(counts, 0.5)
     out = []
-    for rollup, segment in rows:
-        counts = histogram.decode(rollup.mu_hist)
-        p10 = histogram.quantile(counts, 0.1)
-        days, low = baseline.get(segment.segment_id, (0, 0))
+    for k, ((segment_id, _, segment), stats) in enumerate(zip(rows, found)):
+        days, low = baseline.get(segment_id, (0, 0))
         out.append(DailyRow(
-            segment, rollup.mu_min, p10, histogram.quantile(counts, 0.5), rollup.n_obs, rollup.n_passes,
-            len(vehicles.get(segment.segment_id, ())), [hour] if p10 < threshold else [], days, low,
+            segment, stats.mu_min, float(p10[k]), float(median[k]), stats.n_obs, stats.n_passes,
+            len(vehicles.get(segment_id, ())), [hour] if p10[k] < threshold else [], days, low,
         ))
     return out
 

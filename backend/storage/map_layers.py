@@ -11,11 +11,12 @@ from __future__ import annotations
 import datetime as dt
 from typing import NamedTuple
 
+import numpy as np
 from sqlalchemy import Text, cast, select
 from sqlalchemy.orm import Session
 
-from backend.storage import bulk_rows, histogram, maps_store
-from backend.storage.models import Segment, SegmentDayRollup, SegmentHourRollup
+from backend.storage import bulk_rows, hour_stats, maps_store, rollup_cumulative
+from backend.storage.models import Segment, SegmentDayRollup
 
 
 class NetworkRow(NamedTuple):
@@ -63,17 +64,19 @@ def hour_rows(session: Session, day: dt.date, hour: int, direction: str, thresho
               vehicles: dict[str, set[int]]) -> list[LayerRow]:
     """Segments observed in local ``hour`` of ``day``; ``vehicles``: distinct vehicles per segment
     in that hour (``hourly_map.vehicles_in_hour``), since hour rollups cannot hold distinct counts."""
-    r = SegmentHourRollup
-    query = select(r.segment_id, r.mu_min, r.n_obs, r.n_passes, r.mu_hist).where(
-        r.local_day == day, r.hour == hour, r.direction == direction
+    r = SegmentDayRollup
+    query = select(r.segment_id, r.hour_stats).where(
+        r.local_day == day, r.direction == direction, r.observed_hours.op("&")(1 << hour) != 0
     )
-    out = []
-    for segment_id, mu_min, n_obs, n_passes, blob in session.execute(query):
-        counts = histogram.decode(blob)
-        p10 = histogram.quantile(counts, 0.1)
-        out.append(LayerRow(segment_id, mu_min, p10, histogram.quantile(counts, 0.5), n_obs, n_passes,
-                            len(vehicles.get(segment_id, ())), (1 << hour) if p10 < threshold else 0))
-    return out
+    found = [(segment_id, hour_stats.observed_hour(blob, hour, f"{segment_id} {day} {direction}"))
+             for segment_id, blob in session.execute(query)]
+    if not found:
+        return []
+    counts = np.stack([stats.counts for _, stats in found])
+    p10, median = rollup_cumulative.quantile_rows(counts, 0.1), rollup_cumulative.quantile_rows(counts, 0.5)
+    return [LayerRow(segment_id, stats.mu_min, float(p10[k]), float(median[k]), stats.n_obs, stats.n_passes,
+                     len(vehicles.get(segment_id, ())), (1 << hour) if p10[k] < threshold else 0)
+            for k, (segment_id, stats) in enumerate(found)]
 
 
 def baseline_counts(session: Session, day: dt.date, direction: str, threshold: float) -> dict[str, tuple[int, int]]:

@@ -216,33 +216,6 @@ class Estimate(Base):
     )
 
 
-class SegmentHourRollup(Base):
-    """Per segment × local day × local hour × direction ('both' combines): mergeable statistics.
-
-    ``mu_hist`` counts estimates in fixed log-spaced μ bins (backend.storage.histogram) so that
-    quantiles over any set of rows (a day, a season) come from summed histograms.
-    """
-
-    __tablename__ = "rollup_segment_hour"
-
-    segment_id: Mapped[str] = mapped_column(ForeignKey("segments.segment_id"), primary_key=True)
-    local_day: Mapped[dt.date] = mapped_column(Date, primary_key=True)
-    hour: Mapped[int] = mapped_column(SmallInteger, primary_key=True)
-    direction: Mapped[str] = mapped_column(String(10), primary_key=True)
-    n_obs: Mapped[int] = mapped_column(Integer)
-    n_passes: Mapped[int] = mapped_column(Integer)
-    mu_min: Mapped[float] = mapped_column(Float)
-    mu_hist: Mapped[bytes] = mapped_column(LargeBinary)
-
-    __table_args__ = (
-        CheckConstraint("hour >= 0 AND hour <= 23", name="ck_rollup_hour_range"),
-        CheckConstraint("direction IN ('increasing', 'decreasing', 'both')", name="ck_rollup_hour_direction"),
-        # The hourly map asks for one direction, day and hour: (local_day) alone read every hour
-        # and direction of the day to keep one in 72 (EXPLAIN in docs/scale_out.md).
-        Index("ix_rollup_hour_direction_day_hour", "direction", "local_day", "hour"),
-    )
-
-
 class SegmentDayRollup(Base):
     """Per segment × local day × direction: the daily map's row, kept permanently."""
 
@@ -260,6 +233,10 @@ class SegmentDayRollup(Base):
     low_hours: Mapped[int] = mapped_column(Integer)  # bit h set: hour h's p10 was below the threshold
     mu_hist: Mapped[bytes] = mapped_column(LargeBinary)
     updated_at: Mapped[dt.datetime]
+    #: Bit h set: local hour h has statistics in ``hour_stats`` (the hourly map selects on it).
+    observed_hours: Mapped[int] = mapped_column(Integer, server_default="0")
+    #: Each observed local hour's counts, minimum and μ histogram (backend.storage.hour_stats).
+    hour_stats: Mapped[bytes | None] = mapped_column(LargeBinary)
 
     __table_args__ = (
         CheckConstraint("direction IN ('increasing', 'decreasing', 'both')", name="ck_rollup_day_direction"),

@@ -1,13 +1,14 @@
-"""Adding passes to the hour, day and running-sum rollups: a handful of statements per batch.
+"""Adding passes to the day rows (with their hours) and running-sum rollups: a handful of statements per batch.
 
 The live worker ends tens of passes per batch, over many segments. Each pass adds to one or two
-hour rows and one day row per direction (its own and ``both``), and each day row to its segment's
-running sums (``rollup_cumulative``). Written one pass at a time that is some twenty statements a
-pass; here the increments of the whole batch are summed per rollup key first, and each table is
-read and written with one statement over all its keys (a fixed number per batch, whatever its
-size). The result is the same as adding the passes one by one: the rows hold sums, counts,
-minima and histograms, and the derived fields (p10, median, vehicles, low hours) are recomputed
-from the merged rows.
+local hours and one day row per direction (its own and ``both``), and each day row to its
+segment's running sums (``rollup_cumulative``). The hours are statistics inside the day row
+(``hour_stats``, backend/storage/hour_stats.py), so a day row and its hours are one row. Written
+one pass at a time that is some twenty statements a pass; here the increments of the whole batch
+are summed per rollup key first, and each table is read and written with one statement over all
+its keys (a fixed number per batch, whatever its size). The result is the same as adding the
+passes one by one: the rows hold sums, counts, minima and histograms, and the derived fields
+(p10, median, vehicles, low hours) are recomputed from the merged rows.
 
 On PostgreSQL the rows are locked (``SELECT … ORDER BY key FOR UPDATE``, in key order, so two
 workers adding to the same segments queue instead of deadlocking) before they are changed.
@@ -28,8 +29,8 @@ from sqlalchemy import String, bindparam, select, text, tuple_, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
-from backend.storage import histogram, rollup_cumulative
-from backend.storage.models import Pass as PassRow, SegmentCumulativeRollup, SegmentDayRollup, SegmentHourRollup
+from backend.storage import histogram, hour_stats, rollup_cumulative
+from backend.storage.models import Pass as PassRow, SegmentCumulativeRollup, SegmentDayRollup
 
 HourKey = tuple[str, dt.date, int, str]  # segment_id, local_day, hour, direction
 DayKey = tuple[str, dt.date, str]  # segment_id, local_day, direction
@@ -79,15 +80,14 @@ class RollupIncrements:
 
 
 def write(session: Session, increments: RollupIncrements, low_threshold: float, zone: ZoneInfo, now: dt.datetime) -> None:
-    """Add the increments to the hour rows, then the day rows, then the running sums.
+    """Add the increments to the day rows and their hours, then to the running sums.
 
     The passes themselves must already be in ``passes`` (a day row counts the distinct vehicles
     of the passes that were on the segment that local day, in ``zone``).
     """
     if not increments.days:
         return
-    hours = _add_hours(session, increments.hours)
-    cumulative = _add_days(session, increments.days, hours, low_threshold, zone, now)
+    cumulative = _add_days(session, increments.days, increments.hours, low_threshold, zone, now)
     _add_running_sums(session, cumulative, low_threshold)
 
 
@@ -123,49 +123,14 @@ def _empty_hist() -> bytes:
     return histogram.encode(np.zeros(histogram.N_BINS, dtype=np.uint32))
 
 
-_HOUR = SegmentHourRollup.__table__
-_HOUR_UPDATE = (
-    update(_HOUR)
-    .where(_HOUR.c.segment_id == bindparam("k_segment"), _HOUR.c.local_day == bindparam("k_day"),
-           _HOUR.c.hour == bindparam("k_hour"), _HOUR.c.direction == bindparam("k_direction"))
-    .values(n_obs=bindparam("v_n_obs"), n_passes=bindparam("v_n_passes"), mu_min=bindparam("v_mu_min"), mu_hist=bindparam("v_mu_hist"))
-)
-
-
-def _add_hours(session: Session, increments: dict[HourKey, Increment]) -> dict[HourKey, npt.NDArray[np.int64]]:
-    """Adds to the hour rows (created when missing); returns each key's merged histogram."""
-    keys = sorted(increments)
-    empty = _empty_hist()
-    session.execute(_insert(session)(_HOUR).on_conflict_do_nothing(), [
-        {"segment_id": s, "local_day": d, "hour": h, "direction": r, "n_obs": 0, "n_passes": 0, "mu_min": math.inf, "mu_hist": empty}
-        for s, d, h, r in keys
-    ])
-    c = _HOUR.c
-    rows = _locked_rows(session, (c.segment_id, c.local_day, c.hour, c.direction, c.n_obs, c.n_passes, c.mu_min, c.mu_hist),
-                        (c.segment_id, c.local_day, c.hour, c.direction), keys)
-    merged: dict[HourKey, npt.NDArray[np.int64]] = {}
-    updates = []
-    for row in rows:
-        key = (row.segment_id, row.local_day, row.hour, row.direction)
-        add = increments[key]
-        hist = histogram.decode(row.mu_hist).astype(np.int64) + add.counts
-        merged[key] = hist
-        updates.append({"k_segment": key[0], "k_day": key[1], "k_hour": key[2], "k_direction": key[3],
-                        "v_n_obs": row.n_obs + add.n_obs, "v_n_passes": row.n_passes + add.n_passes,
-                        "v_mu_min": min(row.mu_min, add.mu_min), "v_mu_hist": histogram.encode(hist)})
-    if len(updates) != len(keys):
-        raise RuntimeError(f"{len(keys) - len(updates)} hour rollup rows vanished while being updated")
-    session.execute(_HOUR_UPDATE, updates)
-    return merged
-
-
 _DAY = SegmentDayRollup.__table__
 _DAY_UPDATE = (
     update(_DAY)
     .where(_DAY.c.segment_id == bindparam("k_segment"), _DAY.c.local_day == bindparam("k_day"), _DAY.c.direction == bindparam("k_direction"))
     .values(n_obs=bindparam("v_n_obs"), n_passes=bindparam("v_n_passes"), n_vehicles=bindparam("v_n_vehicles"),
             mu_min=bindparam("v_mu_min"), mu_p10=bindparam("v_mu_p10"), mu_median=bindparam("v_mu_median"),
-            low_hours=bindparam("v_low_hours"), mu_hist=bindparam("v_mu_hist"), updated_at=bindparam("v_updated_at"))
+            low_hours=bindparam("v_low_hours"), mu_hist=bindparam("v_mu_hist"), updated_at=bindparam("v_updated_at"),
+            observed_hours=bindparam("v_observed_hours"), hour_stats=bindparam("v_hour_stats"))
 )
 
 
@@ -178,19 +143,22 @@ class _DayChange:
     low_delta: int
 
 
-def _add_days(session: Session, increments: dict[DayKey, Increment], hours: dict[HourKey, npt.NDArray[np.int64]],
+def _add_days(session: Session, increments: dict[DayKey, Increment], hour_increments: dict[HourKey, Increment],
               low_threshold: float, zone: ZoneInfo, now: dt.datetime) -> dict[DayKey, _DayChange]:
     keys = sorted(increments)
     session.execute(_insert(session)(_DAY).on_conflict_do_nothing(), [
         {"segment_id": s, "local_day": d, "direction": r, "n_obs": 0, "n_passes": 0, "n_vehicles": 0, "mu_min": math.inf,
-         "mu_p10": 0.0, "mu_median": 0.0, "low_hours": 0, "mu_hist": _empty_hist(), "updated_at": now}
+         "mu_p10": 0.0, "mu_median": 0.0, "low_hours": 0, "mu_hist": _empty_hist(), "updated_at": now,
+         "observed_hours": 0, "hour_stats": hour_stats.EMPTY}
         for s, d, r in keys
     ])
     c = _DAY.c
     rows = _locked_rows(session, (c.segment_id, c.local_day, c.direction, c.n_obs, c.n_passes, c.mu_min, c.mu_p10, c.low_hours,
-                                  c.mu_hist), (c.segment_id, c.local_day, c.direction), keys)
+                                  c.mu_hist, c.hour_stats), (c.segment_id, c.local_day, c.direction), keys)
     vehicles = _vehicles_of_days(session, keys, zone)
-    low_hours = _low_hours_now(rows, hours, low_threshold)
+    hours_of_day: dict[DayKey, dict[int, Increment]] = defaultdict(dict)
+    for (segment_id, day, hour, direction), add in hour_increments.items():
+        hours_of_day[(segment_id, day, direction)][hour] = add
     updates = []
     changes: dict[DayKey, _DayChange] = {}
     for row in rows:
@@ -200,16 +168,38 @@ def _add_days(session: Session, increments: dict[DayKey, Increment], hours: dict
         new_day = row.n_obs == 0  # created empty just now
         was_low = not new_day and row.mu_p10 < low_threshold
         p10 = histogram.quantile(merged, 0.1)
+        stats_value, observed, low_hours = _merge_hours(row.hour_stats, int(row.low_hours), hours_of_day.get(key, {}), low_threshold)
         updates.append({"k_segment": key[0], "k_day": key[1], "k_direction": key[2],
                         "v_n_obs": row.n_obs + add.n_obs, "v_n_passes": row.n_passes + add.n_passes,
                         "v_n_vehicles": vehicles.get(key, 0), "v_mu_min": min(row.mu_min, add.mu_min),
-                        "v_mu_p10": p10, "v_mu_median": histogram.quantile(merged, 0.5), "v_low_hours": low_hours.get(key, 0),
-                        "v_mu_hist": histogram.encode(merged), "v_updated_at": now})
+                        "v_mu_p10": p10, "v_mu_median": histogram.quantile(merged, 0.5), "v_low_hours": low_hours,
+                        "v_mu_hist": histogram.encode(merged), "v_updated_at": now,
+                        "v_observed_hours": observed, "v_hour_stats": stats_value})
         changes[key] = _DayChange(add.counts, new_day, int(p10 < low_threshold) - int(was_low))
     if len(updates) != len(keys):
         raise RuntimeError(f"{len(keys) - len(updates)} day rollup rows vanished while being updated")
     session.execute(_DAY_UPDATE, updates)
     return changes
+
+
+def _merge_hours(stored: bytes | None, low_hours: int, adds: dict[int, Increment],
+                 low_threshold: float) -> tuple[bytes, int, int]:
+    """A day row's ``hour_stats`` with the batch's additions: the new value, its
+    ``observed_hours`` and its ``low_hours`` mask after them.
+
+    Only the hours the batch wrote can change their bit (p10 of the merged hour below the
+    threshold); the other bits are the row's own. A new hour's p10 is that of its whole
+    histogram, as a recount from the hours would give.
+    """
+    value, observed, merged = hour_stats.merge(
+        stored, {hour: hour_stats.HourStats(add.n_obs, add.n_passes, add.mu_min, add.counts) for hour, add in adds.items()})
+    if merged:
+        written = sorted(merged)
+        p10 = rollup_cumulative.quantile_rows(np.stack([merged[hour].counts for hour in written]), 0.1)
+        for hour, p in zip(written, p10):
+            bit = 1 << hour
+            low_hours = low_hours | bit if p < low_threshold else low_hours & ~bit  # NaN (empty) is never low
+    return value, observed, low_hours
 
 
 def _vehicles_of_days(session: Session, keys: Sequence[DayKey], zone: ZoneInfo) -> dict[DayKey, int]:
@@ -231,27 +221,6 @@ def _vehicles_of_days(session: Session, keys: Sequence[DayKey], zone: ZoneInfo) 
                     seen[(segment_id, day, "both")].add(vehicle)
                 day += dt.timedelta(days=1)
     return {key: len(seen.get(key, ())) for key in keys}
-
-
-def _low_hours_now(rows: Sequence, hours: dict[HourKey, npt.NDArray[np.int64]], low_threshold: float) -> dict[DayKey, int]:
-    """Per day row, the bit mask of its hours whose p10 μ is below the threshold, after this batch.
-
-    Only the hours the batch wrote can change (``hours``: their merged histograms); the other bits
-    are the day row's own. A new hour's p10 is that of its whole histogram, as a recount from the
-    hour rows would give.
-    """
-    masks = {(row.segment_id, row.local_day, row.direction): int(row.low_hours) for row in rows}
-    if not hours:
-        return masks
-    keys = list(hours)
-    p10 = rollup_cumulative.quantile_rows(np.stack([hours[key] for key in keys]), 0.1)
-    for (segment_id, day, hour, direction), value in zip(keys, p10):
-        day_key = (segment_id, day, direction)
-        if day_key not in masks:
-            continue
-        bit = 1 << hour
-        masks[day_key] = masks[day_key] | bit if value < low_threshold else masks[day_key] & ~bit  # NaN (empty) is never low
-    return masks
 
 
 _CUM = SegmentCumulativeRollup.__table__

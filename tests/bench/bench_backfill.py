@@ -28,7 +28,7 @@ from pathlib import Path
 from sqlalchemy import func, select, text
 
 from backend.storage.db import make_engine
-from backend.storage.models import Estimate, Pass, SegmentCumulativeRollup, SegmentDayRollup, SegmentHourRollup
+from backend.storage.models import Estimate, Pass, SegmentCumulativeRollup, SegmentDayRollup
 
 ADHESION = Path(sys.executable).parent / "adhesion"
 DEMO_NETWORK = Path(__file__).resolve().parents[2] / "backend" / "data" / "demo_network.geojson"
@@ -52,8 +52,11 @@ def row_counts(url: str) -> dict[str, int]:
     engine = make_engine(url)
     try:
         with engine.connect() as connection:
-            return {model.__tablename__: int(connection.scalar(select(func.count()).select_from(model)) or 0)
-                    for model in (Pass, SegmentHourRollup, SegmentDayRollup, SegmentCumulativeRollup, Estimate)}
+            counts = {model.__tablename__: int(connection.scalar(select(func.count()).select_from(model)) or 0)
+                      for model in (Pass, SegmentDayRollup, SegmentCumulativeRollup, Estimate)}
+            # hours folded into the day rows: one per bit of observed_hours
+            counts["hours (in day rows)"] = sum(bin(mask).count("1") for mask in connection.scalars(select(SegmentDayRollup.observed_hours)))
+            return counts
     finally:
         engine.dispose()
 

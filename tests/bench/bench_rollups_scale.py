@@ -11,9 +11,11 @@ ending yesterday, written day by day like the live writer (every segment observe
 the worst case for the map queries), with
 μ histograms drawn from a pool of generated days (a tenth of them low-adhesion days). Where the
 schema has ``rollup_segment_cumulative`` (migration 0004), its rows are generated from the same
-days (running sums, as the live writer keeps them). Hour rollups are generated for the first
-``hour-segments`` segments and the last ``hour-days`` days only, ``hours-per-day`` observed
-hours a day, and their size is scaled to the whole network in the printout (a full year of hour
+days (running sums, as the live writer keeps them). Where the day rows hold their hours
+(``hour_stats``, migration 0008), every day row gets ``hours-per-day`` observed hours, so the
+year of hour data is loaded and measured whole. On an older schema (``rollup_segment_hour``)
+hour rows are generated for the first ``hour-segments`` segments and the last ``hour-days``
+days only, and their size is scaled to the whole network in the printout (a full year of hour
 rows does not load in reasonable time on a shared machine; the figure printed says so).
 
 Then, timed with ``time.perf_counter`` around each call of the real store functions:
@@ -131,16 +133,22 @@ def load(engine: Engine, args: argparse.Namespace, last_day: dt.date) -> dict[st
     days = [last_day - dt.timedelta(days=args.days - 1 - d) for d in range(args.days)]
     draws = rng.integers(0, POOL, (args.segments, len(args.directions), args.days))
 
+    folded = "hour_stats" in {c["name"] for c in inspect(engine).get_columns("rollup_segment_day")}
+    hour_pool = hour_stats_pool(rng, args.hours_per_day) if folded else []
+    hour_draws = rng.integers(0, max(1, len(hour_pool)), (args.segments, len(args.directions), args.days))
+
     # Day by day, as the live writer and the backfill write them: a day's rows share heap pages.
     def day_rows():
         for d, day in enumerate(days):
             for s, sid in enumerate(segment_ids):
                 for di, direction in enumerate(args.directions):
                     k = draws[s, di, d]
-                    yield (sid, day, direction, int(n_obs[k]), 8, 3, float(mu_min[k]), float(p10[k]), float(median[k]),
+                    row = (sid, day, direction, int(n_obs[k]), 8, 3, float(mu_min[k]), float(p10[k]), float(median[k]),
                            0xC0 if p10[k] < THRESHOLD else 0, blobs[k], now)
-    timings["day rows"] = copy_rows(engine, "rollup_segment_day", ["segment_id", "local_day", "direction", "n_obs", "n_passes", "n_vehicles",
-                                                                    "mu_min", "mu_p10", "mu_median", "low_hours", "mu_hist", "updated_at"], day_rows())
+                    yield row + hour_pool[hour_draws[s, di, d]] if folded else row
+    columns = ["segment_id", "local_day", "direction", "n_obs", "n_passes", "n_vehicles", "mu_min", "mu_p10", "mu_median", "low_hours",
+               "mu_hist", "updated_at"] + (["observed_hours", "hour_stats"] if folded else [])
+    timings["day rows"] = copy_rows(engine, "rollup_segment_day", columns, day_rows())
     timings["day rows load s"] = time.perf_counter() - started
     if "rollup_segment_cumulative" in inspect(engine).get_table_names():
         from backend.storage import rollup_cumulative
@@ -171,6 +179,21 @@ def load(engine: Engine, args: argparse.Namespace, last_day: dt.date) -> dict[st
     finally:
         raw.close()
     return timings
+
+
+def hour_stats_pool(rng: np.random.Generator, hours_per_day: int) -> list[tuple[int, bytes]]:
+    """POOL (observed_hours, hour_stats) values: ``hours_per_day`` random hours of 10–60 estimates each."""
+    from backend.storage import hour_stats
+
+    out = []
+    for _ in range(POOL):
+        hours = {}
+        for hour in rng.choice(24, hours_per_day, replace=False):
+            mus = np.exp(rng.normal(np.log(0.15), 0.25, int(rng.integers(10, 60))))
+            hours[int(hour)] = hour_stats.HourStats(mus.size, int(rng.integers(1, 4)), float(mus.min()),
+                                                    histogram.counts_of(mus).astype(np.int64))
+        out.append((hour_stats.mask_of(hours), hour_stats.encode(hours)))
+    return out
 
 
 def load_hours(engine: Engine, args: argparse.Namespace, segment_ids: list[str], days: list[dt.date],
@@ -451,7 +474,9 @@ def measure(engine: Engine, args: argparse.Namespace, last_day: dt.date) -> None
     for _ in range(args.seasonal_requests or args.requests):
         start = first_day + dt.timedelta(days=rnd.randrange(max(1, args.days - 89)))
         ranges.append((start, min(last_day, start + dt.timedelta(days=89))))
-    hour_days = [last_day - dt.timedelta(days=rnd.randrange(args.hour_days)) for _ in range(args.requests)]
+    folded = "hour_stats" in {c["name"] for c in inspect(engine).get_columns("rollup_segment_day")}
+    hour_span = args.days if folded else args.hour_days  # folded: every day row has hours
+    hour_days = [last_day - dt.timedelta(days=rnd.randrange(hour_span)) for _ in range(args.requests)]
     capture = Capture(engine)
     print(f"\nload average before the timings {os.getloadavg()}")
     with factory() as session:
@@ -484,7 +509,7 @@ def measure(engine: Engine, args: argparse.Namespace, last_day: dt.date) -> None
         if hasattr(maps_store, "seasonal_from_days") and not args.no_reference:  # the pre-0004 query, same database, same run
             timed("seasonal 90 days: summing day rows (pre-0004)",
                   [run(lambda r=r: maps_store.seasonal_from_days(session, r[0], r[1], "both", THRESHOLD)) for r in ranges[:5]])
-        timed("hourly: map_layers.hour_rows (subset)", [run(lambda d=d: map_layers.hour_rows(session, d, rnd.randrange(24), "both", THRESHOLD, {}))
+        timed("hourly: map_layers.hour_rows" + ("" if folded else " (subset)"), [run(lambda d=d: map_layers.hour_rows(session, d, rnd.randrange(24), "both", THRESHOLD, {}))
                                                         for d in hour_days])
         # Same days, same ranges every run: equal digests before and after a change = same maps.
         print(f"  GeoJSON digests: daily {days[0]} {fingerprint(api_body(adhesion.daily(session, settings, date=days[0].isoformat(), direction=None, hour=None)))}"
@@ -526,6 +551,11 @@ def report_sizes(engine: Engine, args: argparse.Namespace) -> None:
     print(f"  day-level rollups (day + cumulative): {day / segment_days:.0f} B per segment-day-direction row; "
           f"{day / 1e9:.2f} GB for this year ({args.segments} segments x {args.days} days x {len(args.directions)} directions)")
     hour_segment_days = args.hour_segments * args.hour_days * len(args.directions)
+    if "rollup_segment_hour" not in found:
+        with engine.connect() as connection:
+            average = connection.execute(text("SELECT avg(octet_length(hour_stats)) FROM rollup_segment_day")).scalar()
+        print(f"  hours in the day rows (hour_stats): {float(average or 0):.0f} B per segment-day at {args.hours_per_day} observed "
+              f"hours (column average), measured inside the day rows' figures above")
     if "rollup_segment_hour" in found:
         hour = found["rollup_segment_hour"]
         per = hour["total"] / hour_segment_days

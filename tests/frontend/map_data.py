@@ -28,10 +28,10 @@ from sqlalchemy import func, insert, select, update
 from backend.network.files import read_network_file
 from backend.pipeline.passes import Pass
 from backend.pipeline.vehicle_stream import EstimateRecord
-from backend.storage import histogram, migrate, network_store, rollup_cumulative
+from backend.storage import histogram, hour_stats, migrate, network_store, rollup_cumulative
 from backend.storage.db import make_engine, session_factory, transaction
 from backend.storage.estimates_store import store_pass, store_unplaced
-from backend.storage.models import Estimate, Segment, SegmentDayRollup, SegmentHourRollup, Vehicle
+from backend.storage.models import Estimate, Segment, SegmentDayRollup, Vehicle
 from backend.storage.vehicles_store import vehicle_pk
 
 LONDON = ZoneInfo("Europe/London")
@@ -181,7 +181,7 @@ class BulkModel:
 
 def _bulk_day(session, model: BulkModel, day: dt.date, rng: np.random.Generator, *, hours: tuple[int, ...],
               with_hours: bool, today: bool) -> None:
-    """Hour rows (if ``with_hours``) and day rows of every bulk segment for one local day."""
+    """Day rows of every bulk segment for one local day, with their hours if ``with_hours``."""
     n = len(model.ids)
     now = dt.datetime.now(dt.UTC)
     day_counts: dict[str, np.ndarray] = {}
@@ -195,7 +195,7 @@ def _bulk_day(session, model: BulkModel, day: dt.date, rng: np.random.Generator,
             passes = rng.poisson(0.9, n) + (rng.random(n) < 0.6)
             mu = model.mu(day, hour, direction, rng, today=today)
             per_dir[direction].append((hour, passes, mu))
-    hour_rows = []
+    day_hours: dict[str, list[dict[int, hour_stats.HourStats]]] = {d: [{} for _ in range(n)] for d in ("increasing", "decreasing", "both")}
     for direction in ("increasing", "decreasing", "both"):
         total = np.zeros((n, histogram.N_BINS), dtype=np.uint32)
         lowest = np.full(n, np.inf)
@@ -222,15 +222,11 @@ def _bulk_day(session, model: BulkModel, day: dt.date, rng: np.random.Generator,
                 p10[seen] = _quantile_rows(counts[seen], 0.1)
             low_bits |= np.where(seen & (p10 < THRESHOLD), 1 << hour, 0)
             if with_hours:
-                hour_rows += [
-                    {"segment_id": model.ids[i], "local_day": day, "hour": hour, "direction": direction, "n_obs": int(passes[i] * 7),
-                     "n_passes": int(passes[i]), "mu_min": float(mu_min[i]), "mu_hist": histogram.encode(counts[i])}
-                    for i in np.flatnonzero(seen)
-                ]
+                for i in np.flatnonzero(seen):
+                    day_hours[direction][i][hour] = hour_stats.HourStats(
+                        int(passes[i] * 7), int(passes[i]), float(mu_min[i]), counts[i].astype(np.int64))
         day_counts[direction], day_min[direction], day_obs[direction] = total, lowest, obs
         day_passes[direction], day_low[direction] = npass, low_bits
-    if hour_rows:
-        session.connection().execute(insert(SegmentHourRollup.__table__), hour_rows)
     day_rows = []
     for direction in ("increasing", "decreasing", "both"):
         seen = np.flatnonzero(day_obs[direction] > 0)
@@ -241,7 +237,8 @@ def _bulk_day(session, model: BulkModel, day: dt.date, rng: np.random.Generator,
             {"segment_id": model.ids[i], "local_day": day, "direction": direction, "n_obs": int(day_obs[direction][i]),
              "n_passes": int(day_passes[direction][i]), "n_vehicles": int(vehicles[k]), "mu_min": float(day_min[direction][i]),
              "mu_p10": float(p10[k]), "mu_median": float(median[k]), "low_hours": int(day_low[direction][i]),
-             "mu_hist": histogram.encode(day_counts[direction][i]), "updated_at": now}
+             "mu_hist": histogram.encode(day_counts[direction][i]), "updated_at": now,
+             "observed_hours": hour_stats.mask_of(day_hours[direction][i]), "hour_stats": hour_stats.encode(day_hours[direction][i])}
             for k, i in enumerate(seen)
         ]
     session.connection().execute(insert(SegmentDayRollup.__table__), day_rows)

@@ -1,5 +1,8 @@
 """One backfilled day of the fleet, summarised as live ingest would: passes, hour and day rollups.
 
+The hour rollups are folded into their day rows (``observed_hours``, ``hour_stats``) as live
+ingest folds them (backend/storage/hour_stats.py).
+
 The numbers follow :mod:`backend.storage.estimates_store` exactly (pass = a vehicle's
 consecutive seconds on one segment in one direction; rollups from the estimates' μ histogram;
 ``both`` rows beside the direction rows; ``n_vehicles`` counted from passes; ``low_hours`` from
@@ -15,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from backend.storage import histogram
+from backend.storage import histogram, hour_stats
 
 IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
@@ -184,6 +187,8 @@ def _day_rollups(hours: dict[str, np.ndarray], passes: dict[str, np.ndarray], n_
     low_bits = np.where(quantiles(hours["hist"], 0.1) < low_threshold, np.left_shift(1, hours["hour"].astype(np.int64)), 0)
     low_hours = np.zeros(unique.size, dtype=np.int64)
     np.bitwise_or.at(low_hours, inverse, low_bits)
+    observed = np.zeros(unique.size, dtype=np.int64)
+    np.bitwise_or.at(observed, inverse, np.left_shift(1, hours["hour"].astype(np.int64)))
     # Distinct vehicles: per direction from (segment, direction, vehicle), 'both' from (segment, vehicle).
     seg, veh, dirn = passes["segment"], passes["vehicle"], np.where(passes["increasing"], 0, 1)
     pairs = np.unique(np.concatenate(((seg * 3 + dirn) * n_vehicles + veh, (seg * 3 + BOTH) * n_vehicles + veh)))
@@ -192,5 +197,18 @@ def _day_rollups(hours: dict[str, np.ndarray], passes: dict[str, np.ndarray], n_
         "segment": unique // 3, "direction": unique % 3, "n_obs": np.bincount(inverse, weights=hours["n_obs"]).astype(np.int64),
         "n_passes": np.bincount(inverse, weights=hours["n_passes"]).astype(np.int64), "n_vehicles": vehicles.astype(np.int64),
         "mu_min": mu_min, "mu_p10": quantiles(hist, 0.1), "mu_median": quantiles(hist, 0.5), "low_hours": low_hours,
-        "hist": hist.astype(np.uint32),
+        "hist": hist.astype(np.uint32), "observed_hours": observed, "hour_stats": _hour_stats_of_days(hours, inverse, unique.size),
     }
+
+
+def _hour_stats_of_days(hours: dict[str, np.ndarray], day_of_hour: IntArray, n_days: int) -> npt.NDArray[np.object_]:
+    """Each day row's ``hour_stats`` value from its hour rows (``day_of_hour``: the day row of each)."""
+    order = np.argsort(day_of_hour, kind="stable")  # hour rows come in hour order within a day row
+    bounds = np.searchsorted(day_of_hour[order], np.arange(n_days + 1))
+    out = np.empty(n_days, dtype=object)
+    for d in range(n_days):
+        rows = order[bounds[d]:bounds[d + 1]]
+        out[d] = hour_stats.encode({int(hours["hour"][r]): hour_stats.HourStats(
+            int(hours["n_obs"][r]), int(hours["n_passes"][r]), float(hours["mu_min"][r]), hours["hist"][r].astype(np.int64))
+            for r in rows})
+    return out

@@ -82,7 +82,7 @@ def _progress(day: dt.date, batch: DayBatch | None, summary: BackfillSummary, to
 def summary_line(s: BackfillSummary, seconds: float) -> str:
     return (
         f"backfilled {s.days_written} days ({s.first_day}…{s.last_day}) for {s.vehicles} vehicles: {s.passes} passes, "
-        f"{s.estimates} per-second estimates, {s.hour_rollups} hour and {s.day_rollups} day rollups "
+        f"{s.estimates} per-second estimates, {s.hour_rollups} hours in {s.day_rollups} day rollups "
         f"({s.running_sum_rows} running-sum rows rebuilt); "
         f"{s.days_skipped} days skipped (already had data); {seconds:.1f} s"
     )

@@ -221,18 +221,14 @@ def _write_day(session: Session, plan: FleetPlan, pks: list[int], day: dt.date, 
         "mu_min": p["mu_min"], **{f"mu_{n}": p[f"mu_{n}"] for n in ESTIMATOR_COLUMNS}, "confidence": p["confidence"],
         "speed_mps": p["speed_mps"], "calibration_id": calibration_ids[p["calibration"]],
     })
-    h = batch.hour_rollups
-    summary.hour_rollups += bulk_store.insert_columns(session, "rollup_segment_hour", {
-        "segment_id": segment_ids[h["segment"]], "local_day": [day.isoformat()] * h["n_obs"].size, "hour": h["hour"],
-        "direction": np.array(DIRECTION_NAMES, dtype=object)[h["direction"]], "n_obs": h["n_obs"], "n_passes": h["n_passes"],
-        "mu_min": h["mu_min"], "mu_hist": [histogram.encode(row) for row in h["hist"]],
-    })
+    summary.hour_rollups += int(batch.hour_rollups["n_obs"].size)  # folded into the day rows below
     d = batch.day_rollups
     summary.day_rollups += bulk_store.insert_columns(session, "rollup_segment_day", {
         "segment_id": segment_ids[d["segment"]], "local_day": [day.isoformat()] * d["n_obs"].size,
         "direction": np.array(DIRECTION_NAMES, dtype=object)[d["direction"]], "n_obs": d["n_obs"], "n_passes": d["n_passes"],
         "n_vehicles": d["n_vehicles"], "mu_min": d["mu_min"], "mu_p10": d["mu_p10"], "mu_median": d["mu_median"],
         "low_hours": d["low_hours"], "mu_hist": [histogram.encode(row) for row in d["hist"]],
+        "observed_hours": d["observed_hours"], "hour_stats": list(d["hour_stats"]),
         "updated_at": np.full(d["n_obs"].size, np.datetime64(now.replace(tzinfo=None), "us")),
     })
     e = batch.estimates

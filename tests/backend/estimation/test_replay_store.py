@@ -10,9 +10,10 @@ from sqlalchemy import func, select
 
 from backend.calibration_runs import simulate_calibration_runs
 from backend.storage.db import make_engine, session_factory
-from backend.storage.models import Estimate, FrameLedgerEntry, Pass, SegmentDayRollup, SegmentHourRollup, Vehicle
+from backend.storage.models import Estimate, FrameLedgerEntry, Pass, SegmentDayRollup, Vehicle
 
 from ..cli.runner import run_adhesion
+from ..storage.day_hours import hour_records
 from ..network.geometry import ORIGIN, feature, straight
 
 NETWORK = {"type": "FeatureCollection", "features": [feature("STO1", straight(ORIGIN, 45.0, 5000.0))]}
@@ -39,7 +40,8 @@ def counts(url: str) -> dict[str, int]:
     try:
         with session_factory(engine)() as session:
             out = {model.__tablename__: int(session.scalar(select(func.count()).select_from(model)) or 0)
-                   for model in (Estimate, Pass, SegmentHourRollup, SegmentDayRollup, FrameLedgerEntry)}
+                   for model in (Estimate, Pass, SegmentDayRollup, FrameLedgerEntry)}
+            out["hours"] = len(hour_records(session))
             vehicle = session.scalars(select(Vehicle)).one()
             out["accepted"], out["duplicate"] = vehicle.frames_accepted, vehicle.frames_duplicate
             return out

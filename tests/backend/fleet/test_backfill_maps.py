@@ -4,6 +4,7 @@ at dawn; the daily and seasonal maps' status and counts."""
 from __future__ import annotations
 
 import datetime as dt
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -18,8 +19,9 @@ from backend.fleet.publisher import make_fleet
 from backend.simulate.gel_sites import gel_site_patches
 from backend.storage import histogram, migrate, network_store
 from backend.storage.db import make_engine, session_factory, transaction
-from backend.storage.models import Segment, SegmentHourRollup
+from backend.storage.models import Segment
 
+from ..storage.day_hours import hour_records
 from .conftest import LONDON, TODAY
 
 DAYS = (dt.date(2026, 10, 20), dt.date(2026, 10, 22))
@@ -48,12 +50,12 @@ def _near_gel_site(line_id: str, from_m: float, to_m: float) -> bool:
 def test_autumn_lows_sit_at_the_gel_sites_and_peak_at_dawn(backfilled: str) -> None:
     engine = make_engine(backfilled)
     with session_factory(engine)() as session:
-        rows = session.execute(
-            select(SegmentHourRollup.hour, SegmentHourRollup.mu_hist, Segment.line_id, Segment.from_m, Segment.to_m)
-            .join(Segment, Segment.segment_id == SegmentHourRollup.segment_id).where(SegmentHourRollup.direction == "both")
-        ).all()
+        segments = {s.segment_id: s for s in session.scalars(select(Segment))}
+        hours = [h for h in hour_records(session) if h.direction == "both"]
     engine.dispose()
-    p10 = quantiles(np.stack([histogram.decode(r.mu_hist) for r in rows]), 0.1)
+    rows = [SimpleNamespace(hour=h.hour, line_id=segments[h.segment_id].line_id, from_m=segments[h.segment_id].from_m,
+                            to_m=segments[h.segment_id].to_m) for h in hours]
+    p10 = quantiles(np.stack([h.counts for h in hours]), 0.1)
     low = p10 < 0.09
     gel = np.array([_near_gel_site(r.line_id, r.from_m, r.to_m) for r in rows])
     dawn = np.array([5 <= r.hour < 10 for r in rows])

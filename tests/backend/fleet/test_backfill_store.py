@@ -15,8 +15,9 @@ from backend.fleet.publisher import make_fleet
 from backend.network.model import TrackLine
 from backend.storage import histogram, maps_store, migrate, network_store
 from backend.storage.db import make_engine, session_factory, transaction
-from backend.storage.models import Estimate, Pass, SegmentCumulativeRollup, SegmentDayRollup, SegmentHourRollup, Vehicle
+from backend.storage.models import Estimate, Pass, SegmentCumulativeRollup, SegmentDayRollup, Vehicle
 
+from ..storage.day_hours import hour_records
 from .conftest import LONDON, TODAY
 
 FIRST, LAST = dt.date(2026, 11, 2), dt.date(2026, 11, 4)
@@ -50,7 +51,7 @@ def test_rows_written_and_rollups_agree_with_passes(sessions, demo_lines, tiny_l
     with sessions() as session:
         passes = session.execute(select(Pass.segment_id, Pass.local_day, Pass.direction, Pass.n_obs, Pass.vehicle_pk, Pass.id)).all()
         days = session.scalars(select(SegmentDayRollup)).all()
-        hours = session.scalars(select(SegmentHourRollup)).all()
+        hours = hour_records(session)
         assert len(passes) == summary.passes > 1000
         assert len(days) == summary.day_rollups and len(hours) == summary.hour_rollups
         assert session.scalar(select(func.count()).select_from(Vehicle).where(Vehicle.fleet == "demo")) == 2
@@ -66,7 +67,7 @@ def test_rows_written_and_rollups_agree_with_passes(sessions, demo_lines, tiny_l
             entry = hour_sum[(h.segment_id, _day(h.local_day), h.direction)]
             entry[0] += h.n_obs
             entry[1] += h.n_passes
-            entry[2] += histogram.decode(h.mu_hist)
+            entry[2] += h.counts
         assert {(d.segment_id, _day(d.local_day), d.direction) for d in days} == set(per_day_pass) == set(hour_sum)
         for d in days:
             key = (d.segment_id, _day(d.local_day), d.direction)
@@ -115,12 +116,14 @@ def test_raw_estimates_only_within_retention_and_linked_to_passes(sessions, demo
 def test_rerun_skips_filled_days_and_never_double_counts(sessions, demo_lines, tiny_library) -> None:
     first = run(sessions, demo_lines, tiny_library)
     with sessions() as session:
-        before = [session.scalar(select(func.count()).select_from(m)) for m in (Pass, SegmentHourRollup, SegmentDayRollup, SegmentCumulativeRollup, Estimate)]
+        before = [session.scalar(select(func.count()).select_from(m)) for m in (Pass, SegmentDayRollup, SegmentCumulativeRollup, Estimate)]
+        hours_before = hour_records(session)
         obs = session.scalar(select(func.sum(SegmentDayRollup.n_obs)))
     again = run(sessions, demo_lines, tiny_library)
     assert (again.days_written, again.days_skipped, again.passes, again.running_sum_rows) == (0, 3, 0, 0)
     with sessions() as session:
-        assert [session.scalar(select(func.count()).select_from(m)) for m in (Pass, SegmentHourRollup, SegmentDayRollup, SegmentCumulativeRollup, Estimate)] == before
+        assert [session.scalar(select(func.count()).select_from(m)) for m in (Pass, SegmentDayRollup, SegmentCumulativeRollup, Estimate)] == before
+        assert [(h[:7], h.counts.tolist()) for h in hour_records(session)] == [(h[:7], h.counts.tolist()) for h in hours_before]
         assert session.scalar(select(func.sum(SegmentDayRollup.n_obs))) == obs
     wider = run(sessions, demo_lines, tiny_library, first=FIRST - dt.timedelta(days=1))
     assert (wider.days_written, wider.days_skipped) == (1, 3) and 0 < wider.passes < first.passes

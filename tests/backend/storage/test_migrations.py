@@ -6,7 +6,7 @@ from backend.storage.models import Base
 
 EXPECTED_TABLES = {
     "lines", "segments", "vehicles", "vehicle_rejections", "vehicle_boots", "frame_ledger",
-    "frame_ledger_ranges", "passes", "estimates", "rollup_segment_hour", "rollup_segment_day",
+    "frame_ledger_ranges", "passes", "estimates", "rollup_segment_day", "rollup_segment_cumulative",
     "segment_baselines",
 }
 

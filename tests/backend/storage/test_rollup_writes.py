@@ -15,11 +15,11 @@ from sqlalchemy import select
 from backend.network.files import parse_network
 from backend.pipeline.passes import Pass
 from backend.pipeline.vehicle_stream import EstimateRecord
-from backend.storage import histogram, migrate, network_store
+from backend.storage import histogram, hour_stats, migrate, network_store
 from backend.storage.db import make_engine, session_factory, transaction
 from backend.storage.estimates_store import store_pass, store_passes
-from backend.storage.models import Estimate, Pass as PassRow, SegmentCumulativeRollup, SegmentDayRollup, SegmentHourRollup
-from backend.storage.rollup_writes import _low_hours_now
+from backend.storage.models import Estimate, Pass as PassRow, SegmentCumulativeRollup, SegmentDayRollup
+from backend.storage.rollup_writes import Increment, _merge_hours
 from backend.storage.vehicles_store import vehicle_pk
 
 from ..network.geometry import ORIGIN, feature, straight
@@ -77,10 +77,17 @@ def _tables(url: str, batched: bool) -> dict[str, list[tuple]]:
         assert (ids[7] is None) and all(i is not None for n, i in enumerate(ids) if n != 7)
         out = {}
         with factory() as session:
-            for model, skip in ((SegmentHourRollup, ()), (SegmentDayRollup, ("updated_at",)), (SegmentCumulativeRollup, ()),
+            for model, skip in ((SegmentDayRollup, ("updated_at",)), (SegmentCumulativeRollup, ()),
                                 (PassRow, ("id",)), (Estimate, ("id", "pass_id"))):
                 columns = [c for c in model.__table__.columns if c.name not in skip]
                 out[model.__tablename__] = sorted(tuple(map(_plain, row)) for row in session.execute(select(*columns)))
+            # the day rows' hours, one tuple per hour: (segment, day, hour, direction, n_obs, n_passes, mu_min, counts)
+            d = SegmentDayRollup
+            out["hours"] = sorted(
+                (segment, day, hour, direction, s.n_obs, s.n_passes, s.mu_min, tuple(s.counts.tolist()))
+                for segment, day, direction, mask, blob in session.execute(
+                    select(d.segment_id, d.local_day, d.direction, d.observed_hours, d.hour_stats))
+                for hour, s in _checked_hours(mask, blob).items())
             # every estimate belongs to the pass of its vehicle, segment and time
             out["links"] = sorted(tuple(map(_plain, row)) for row in session.execute(
                 select(PassRow.vehicle_pk, PassRow.entered_at, Estimate.time).join(Estimate, Estimate.pass_id == PassRow.id)))
@@ -89,10 +96,16 @@ def _tables(url: str, batched: bool) -> dict[str, list[tuple]]:
     return out
 
 
+def _checked_hours(mask: int, blob: bytes | None) -> dict[int, hour_stats.HourStats]:
+    hours = hour_stats.decode(blob)
+    assert hour_stats.mask_of(hours) == mask  # observed_hours says which hours the column holds
+    return hours
+
+
 def test_passes_written_as_one_batch_give_the_rollups_of_passes_written_one_by_one(database_url: str, tmp_path: Path) -> None:
     together = _tables(database_url, batched=True)
     one_by_one = _tables(f"sqlite:///{tmp_path / 'one_by_one.db'}", batched=False)
-    assert together["rollup_segment_hour"] and together["rollup_segment_cumulative"]
+    assert together["hours"] and together["rollup_segment_cumulative"]
     for table, rows in one_by_one.items():
         assert together[table] == rows, table
 
@@ -123,18 +136,16 @@ def test_the_day_rows_count_what_the_passes_hold(sqlite_url: str) -> None:
         assert got[key]["mu_min"] == mu_min
 
 
-def test_a_day_rows_low_hours_are_its_hour_rows_with_a_low_p10(sqlite_url: str, tmp_path: Path) -> None:
-    """Recounted from the hour rows the writer left, for passes written together and one by one
+def test_a_day_rows_low_hours_are_its_hours_with_a_low_p10(sqlite_url: str, tmp_path: Path) -> None:
+    """Recounted from the hours the writer left, for passes written together and one by one
     (each later pass then changes some hours of a day row and must keep the others' bits)."""
     for tables in (_tables(sqlite_url, batched=True), _tables(f"sqlite:///{tmp_path / 'one.db'}", batched=False)):
-        hour_columns = [c.name for c in SegmentHourRollup.__table__.columns]
         expected: dict[tuple, int] = {}
         lows = []
-        for row in tables["rollup_segment_hour"]:
-            hour = dict(zip(hour_columns, row))
-            key = (hour["segment_id"], hour["local_day"], hour["direction"])
-            low = histogram.quantile(histogram.decode(hour["mu_hist"]), 0.1) < THRESHOLD
-            expected[key] = expected.get(key, 0) | (int(low) << hour["hour"])
+        for segment, day, hour, direction, _, _, _, counts in tables["hours"]:
+            key = (segment, day, direction)
+            low = histogram.quantile(np.array(counts), 0.1) < THRESHOLD
+            expected[key] = expected.get(key, 0) | (int(low) << hour)
             lows.append(low)
         day_columns = [c.name for c in SegmentDayRollup.__table__.columns if c.name != "updated_at"]
         got = {(r[0], r[1], r[2]): dict(zip(day_columns, r))["low_hours"] for r in tables["rollup_segment_day"]}
@@ -143,9 +154,19 @@ def test_a_day_rows_low_hours_are_its_hour_rows_with_a_low_p10(sqlite_url: str, 
 
 
 def test_only_the_hours_a_batch_wrote_change_their_low_bit() -> None:
-    day = dt.date(2026, 11, 2)
-    row = SimpleNamespace(segment_id="S", local_day=day, direction="both", low_hours=(1 << 5) | (1 << 6))  # 05 and 06 were low
-    dry = histogram.counts_of([0.3] * 50).astype(np.int64)
-    wet = histogram.counts_of([0.03] * 50).astype(np.int64)
-    hours = {("S", day, 6, "both"): dry, ("S", day, 7, "both"): wet, ("OTHER", day, 7, "both"): wet}  # 06 dry now, 07 low
-    assert _low_hours_now([row], hours, THRESHOLD) == {("S", day, "both"): (1 << 5) | (1 << 7)}
+    def increment(mus: list[float]) -> Increment:
+        add = Increment()
+        add.add(mus, True)
+        return add
+
+    stored = hour_stats.encode({5: hour_stats.HourStats(50, 1, 0.03, histogram.counts_of([0.03] * 50).astype(np.int64)),
+                                6: hour_stats.HourStats(50, 1, 0.03, histogram.counts_of([0.03] * 50).astype(np.int64))})
+    # 05 and 06 were low; the batch makes 06 dry (many dry estimates) and adds a low 07
+    value, observed, low = _merge_hours(stored, (1 << 5) | (1 << 6), {6: increment([0.3] * 500), 7: increment([0.03] * 50)}, THRESHOLD)
+    assert low == (1 << 5) | (1 << 7)
+    hours = hour_stats.decode(value)
+    assert observed == hour_stats.mask_of(hours)
+    assert sorted(hours) == [5, 6, 7]
+    assert (hours[6].n_obs, hours[6].n_passes, hours[6].mu_min) == (550, 2, 0.03)
+    kept = hour_stats.decode(stored)[5]  # an hour the batch did not write is kept as it was
+    assert (hours[5].n_obs, hours[5].mu_min, hours[5].counts.tolist()) == (kept.n_obs, kept.mu_min, kept.counts.tolist())
