@@ -3,6 +3,12 @@
 Estimators have windows of different lengths, so the value each gives for a second refers to a
 different time (its window's centre). Fused estimates are stamped at the centre of the longest
 window; each other estimator contributes its value nearest that time.
+
+Where μ changes inside a long window (a leaf patch's edge: 10 s at 200 km/h is 550 m, longer
+than a 200 m scoring segment), the long-window value is a mix of both sides. By the time a second
+is fused the shortest-window estimators have already seen the window's far end, so their fused
+values over its two halves tell how large a change it straddles, and the long-window values are
+trusted less by as much (:meth:`VehicleEstimators.contributions`; docs/estimators/fusion.md).
 """
 
 from __future__ import annotations
@@ -53,6 +59,8 @@ class VehicleEstimators:
         self._history: dict[str, NearestHistory[Indication]] = {s.name: NearestHistory(HISTORY, _TIME_OF) for s in specs}
         self._speeds: NearestHistory[tuple[float, float]] = NearestHistory(HISTORY, _FIRST)
         self._windows = {s.name: s.window_s for s in specs}
+        self._shortest = min(self._windows.values())
+        self._short = tuple(s.name for s in specs if s.window_s == self._shortest)
         self._curvature = CurvatureTrack(HISTORY)  # the curvature axis of the calibration
         self._first_t0: float | None = None
         self._next_s = math.inf
@@ -108,13 +116,45 @@ class VehicleEstimators:
         fused = []
         while self._next_s <= end - self._lag + 1e-6:
             when = self._next_s
-            fused.append(fuse(when, {name: self._contribution(name, when) for name in self._estimators}))
+            fused.append(fuse(when, self.contributions(when)))
             self._next_s += 1.0
         return fused
 
     def speed_at(self, time_s: float) -> float:
         nearest = self._speeds.nearest(time_s)
         return math.nan if nearest is None else nearest[1]
+
+    def contributions(self, when: float) -> dict[str, Contribution]:
+        """Every estimator's contribution to the fused estimate at ``when`` [s].
+
+        A window longer than the shortest straddles ``when ± (window − shortest) / 2``: the
+        shortest-window estimators' fused values centred there cover its two halves. Where they
+        differ by Δ in ln μ the window holds a change of about Δ, and its value can lie anywhere
+        between the two sides: Δ is added in quadrature to its σ of ln μ (after the quality
+        scaling). On uniform rail Δ is noise (median 0.15–0.25 on the accuracy report's test
+        runs), at a leaf patch's edge up to ln(0.45 / 0.02) ≈ 3. Both halves are known when
+        ``when`` is fused: the shortest windows' latest centre is ``when + (longest − shortest) / 2``.
+        """
+        out = {name: self._contribution(name, when) for name in self._estimators}
+        steps: dict[float, float] = {}  # by half-offset: windows of equal length share theirs
+        for name, window in self._windows.items():
+            contribution = out[name]
+            if window <= self._shortest or contribution.quality <= 0 or not math.isfinite(contribution.mu):
+                continue
+            offset = 0.5 * (window - self._shortest)
+            if offset not in steps:
+                steps[offset] = abs(self._short_ln_mu(when + offset) - self._short_ln_mu(when - offset))
+            step = steps[offset]
+            if step > 0:  # NaN (a half without a short-window value) leaves the σ as it is
+                # sigma_ln / √quality is what fusion uses: widen that by the step
+                widened = math.sqrt(contribution.sigma_ln**2 + min(contribution.quality, 1.0) * step * step)
+                out[name] = Contribution(contribution.mu, contribution.quality, widened)
+        return out
+
+    def _short_ln_mu(self, when: float) -> float:
+        """ln of the shortest-window estimators' fused μ centred at ``when`` (NaN: none)."""
+        mu = fuse(when, {name: self._contribution(name, when) for name in self._short}).mu
+        return math.log(mu) if mu > 0 else math.nan
 
     def _contribution(self, name: str, when: float) -> Contribution:
         history = self._history[name]

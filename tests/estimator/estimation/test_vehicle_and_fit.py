@@ -9,8 +9,9 @@ import pytest
 
 from estimator.estimation.base import Indication, SampleBlock, abstain
 from estimator.estimation.calibration import CalibrationTable
-from estimator.estimation.calibration_set import CalibrationSet
+from estimator.estimation.calibration_set import CalibrationSet, EstimatorCalibration
 from estimator.estimation.fit import Sample, fit_all, fit_estimator
+from estimator.estimation.fusion import Contribution, fuse
 from estimator.estimation.vehicle import EstimatorSpec, VehicleEstimators
 from estimator.estimation.windows import MovingMeanSquare
 from estimator.vehicles import VEHICLE_CLASSES
@@ -173,3 +174,48 @@ def test_one_fused_estimate_per_second_whatever_the_frame_length(frame_s: float)
     blocks_ = [SampleBlock(k * frame_s, 200.0, 40.0, {"w1.ay": rng.normal(0, 0.2, n)}) for k in range(int(20 / frame_s))]
     times = [f.time_s for b in blocks_ for f in vehicle.push(b)]
     assert times == [float(t) for t in range(2, 19)]
+
+
+class WindowMeanEstimator:
+    """μ exactly: the geometric mean of a ``mu`` channel over the last ``window_s`` whole seconds."""
+
+    name = "mean"
+    required_channels = ("mu",)
+
+    def __init__(self, vehicle, table, window_s: int) -> None:
+        self.window_s, self.seconds = window_s, []
+
+    def reset(self) -> None:
+        self.seconds = []
+
+    def push(self, block: SampleBlock) -> list[Indication]:
+        self.seconds = [*self.seconds, float(np.mean(np.log(block.channels["mu"])))][-self.window_s:]
+        centre = block.t0_s + block.duration_s - self.window_s / 2
+        if len(self.seconds) < self.window_s:
+            return [abstain(centre, "window")]
+        return [Indication(centre, 0.0, math.exp(sum(self.seconds) / self.window_s), 1.0, None, block.speed_mps)]
+
+
+def test_a_long_window_across_a_change_of_mu_is_trusted_less() -> None:
+    # "slow" (10 s) is three times as certain as "fast" (4 s) on uniform rail; μ drops from 0.4
+    # to 0.04 at 30 s. At 33 s the slow window holds 2 s of the dry side (it reads 0.063), the
+    # fast windows centred at 30 and 36 s (its two halves) read 0.126 and 0.04.
+    table = CalibrationTable(np.array([40.0]), np.array([0.04, 0.4]), np.array([[1.0, 2.0]]))
+    calibration = CalibrationSet("mbv1", {"fast": EstimatorCalibration(table, 0.3, 100), "slow": EstimatorCalibration(table, 0.1, 100)})
+    specs_ = (EstimatorSpec("fast", lambda v, t: WindowMeanEstimator(v, t, 4), 4.0),
+              EstimatorSpec("slow", lambda v, t: WindowMeanEstimator(v, t, 10), 10.0))
+    vehicle = VehicleEstimators(VEHICLE_CLASSES["mbv1"], calibration, specs_)
+    mu = [0.4] * 30 + [0.04] * 30
+    fused = {f.time_s: f for k, m in enumerate(mu) for f in vehicle.push(SampleBlock(float(k), 100.0, 40.0, {"mu": np.full(100, m)}))}
+    plain = fuse(33.0, {"fast": Contribution(0.04, 1.0, 0.3), "slow": Contribution(0.4**0.2 * 0.04**0.8, 1.0, 0.1)})
+    assert fused[33.0].per_estimator == pytest.approx(plain.per_estimator)
+    assert plain.mu == pytest.approx(0.061, abs=0.001)  # what fusion without the windows' lengths says
+    # slow's σ widened by the step ln(0.126 / 0.04) = 1.15: fast's 0.04 carries the fused value
+    step = math.log(math.sqrt(0.4 * 0.04) / 0.04)
+    widened = fuse(33.0, {"fast": Contribution(0.04, 1.0, 0.3), "slow": Contribution(0.4**0.2 * 0.04**0.8, 1.0, math.hypot(0.1, step))})
+    assert fused[33.0].mu == pytest.approx(widened.mu, rel=1e-9) and fused[33.0].mu < 0.042
+    assert fused[33.0].confidence < plain.confidence
+    # uniform rail on both sides (no step in either window): exactly the plain inverse-variance mean
+    for when, value in ((20.0, 0.4), (45.0, 0.04)):
+        same = fuse(when, {"fast": Contribution(value, 1.0, 0.3), "slow": Contribution(value, 1.0, 0.1)})
+        assert fused[when].mu == pytest.approx(same.mu, rel=1e-12) and fused[when].confidence == pytest.approx(same.confidence)
