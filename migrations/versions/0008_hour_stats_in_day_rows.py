@@ -3,10 +3,11 @@
 An hour row cost about 390 B on disk (docs/scale_out.md: 175 M rows, 68 GB a year at 20 000
 segments); the same statistics as a column of the day row cost about 40 B an hour
 (backend/storage/hour_stats.py), and the writer changes the day row anyway. Existing hour rows
-are folded into their day rows, in key order and a day row at a time, so memory does not grow
-with the table. An hour row without its day row cannot come from this code (every writer adds to
-both in one transaction); if one exists the upgrade stops, before changing anything, and names
-it rather than drop it.
+are folded into their day rows, streamed in key order (memory does not grow with the table) into
+a temporary table, then into the day rows with one UPDATE (30 000 hour rows of 5 000 day rows in
+5.4 s on PostgreSQL, alembic's start included, load 3). An hour row without its day row cannot
+come from this code (every writer adds to both in one transaction); if one exists the upgrade
+stops, before changing anything, and names it rather than drop it.
 
 Downgrade recreates ``rollup_segment_hour`` (with its 0004 index) from the day rows' columns,
 then drops the columns.
@@ -30,7 +31,7 @@ down_revision = '0007'
 branch_labels = None
 depends_on = None
 
-_CHUNK = 2_000  # day rows per UPDATE statement
+_CHUNK = 5_000  # folded day rows per INSERT
 
 
 def upgrade() -> None:
@@ -39,17 +40,32 @@ def upgrade() -> None:
         batch_op.add_column(sa.Column('observed_hours', sa.Integer(), server_default='0', nullable=False))
         batch_op.add_column(sa.Column('hour_stats', sa.LargeBinary(), nullable=True))
     connection = op.get_bind()
-    update = sa.text('UPDATE rollup_segment_day SET observed_hours = :mask, hour_stats = :stats '
-                     'WHERE segment_id = :segment AND local_day = :day AND direction = :direction')
+    # The folded values go to a temporary table in chunks (multi-row INSERTs), then into the day
+    # rows with one UPDATE … FROM: an UPDATE statement per day row ran at a few hundred a second.
+    blob = 'BYTEA' if connection.dialect.name == 'postgresql' else 'BLOB'
+    connection.execute(sa.text('CREATE TEMPORARY TABLE hour_fold (segment_id VARCHAR(64) NOT NULL, local_day DATE NOT NULL, '
+                               f'direction VARCHAR(10) NOT NULL, observed_hours INTEGER NOT NULL, hour_stats {blob} NOT NULL, '
+                               'PRIMARY KEY (segment_id, local_day, direction))'))
+    fold = sa.table('hour_fold', *(sa.column(n) for n in ('segment_id', 'local_day', 'direction', 'observed_hours', 'hour_stats')))
     pending: list[dict] = []
+    folded = 0
     for (segment, day, direction), hours in _hour_rows_by_day(connection):
-        pending.append({'segment': segment, 'day': day, 'direction': direction,
-                        'mask': hour_stats.mask_of(hours), 'stats': hour_stats.encode(hours)})
+        pending.append({'segment_id': segment, 'local_day': day, 'direction': direction,
+                        'observed_hours': hour_stats.mask_of(hours), 'hour_stats': hour_stats.encode(hours)})
         if len(pending) >= _CHUNK:
-            _update(connection, update, pending)
+            connection.execute(sa.insert(fold), pending)
+            folded += len(pending)
             pending = []
     if pending:
-        _update(connection, update, pending)
+        connection.execute(sa.insert(fold), pending)
+        folded += len(pending)
+    changed = connection.execute(sa.text(
+        'UPDATE rollup_segment_day SET observed_hours = f.observed_hours, hour_stats = f.hour_stats FROM hour_fold AS f '
+        'WHERE rollup_segment_day.segment_id = f.segment_id AND rollup_segment_day.local_day = f.local_day '
+        'AND rollup_segment_day.direction = f.direction')).rowcount
+    if 0 <= changed != folded:  # checked above; a writer that ignored the migration would land here
+        raise RuntimeError(f"{folded - changed} day rows vanished while their hours were folded in")
+    connection.execute(sa.text('DROP TABLE hour_fold'))
     op.drop_index('ix_rollup_hour_direction_day_hour', table_name='rollup_segment_hour')
     op.drop_table('rollup_segment_hour')
 
@@ -62,12 +78,6 @@ def _refuse_orphan_hours(connection: sa.Connection) -> None:
     if orphans is not None:
         raise RuntimeError(f"{orphans[3]} hour rollups without their day row (first {orphans[0]} {orphans[1]} {orphans[2]}): "
                            "nothing folded, nothing dropped")
-
-
-def _update(connection: sa.Connection, update: sa.TextClause, rows: list[dict]) -> None:
-    changed = connection.execute(update, rows).rowcount
-    if 0 <= changed != len(rows):  # checked above; a writer that ignored the migration lock would land here
-        raise RuntimeError(f"{len(rows) - changed} day rows vanished while their hours were folded in")
 
 
 def _hour_rows_by_day(connection: sa.Connection) -> Iterator[tuple[tuple, dict[int, hour_stats.HourStats]]]:

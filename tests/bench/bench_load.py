@@ -28,7 +28,9 @@ rejections, summed over every worker) and the latency logs of all workers are jo
 
 The last line is ``PASS`` (no frame lost, dropped or failed, p99 ≤ 2 s) or ``FAIL`` and the exit
 status says the same. ``--sweep`` runs increasing N, stops at the first that fails and reports
-the highest count that held.
+the highest count that held. ``--pin`` puts serve (with the router, the API and any worker
+children) on CPU 0 and the fleet on CPU 1, so that one worker's capacity on one core is measured
+with the generator on the other core; the database server (PostgreSQL) is not pinned.
 """
 
 from __future__ import annotations
@@ -277,16 +279,21 @@ def children_of(pid: int, expected: int, timeout_s: float = 60.0) -> list[int]:
 
 
 def run_once(vehicles: int, duration_s: float, *, keep: Path | None, drain_timeout_s: float, warmup_s: float,
-             ingest_workers: int = 1, database: str = "sqlite") -> Outcome:
+             ingest_workers: int = 1, database: str = "sqlite", pin: bool = False) -> Outcome:
     with private_database(database) as database_url:
         outcome = _run_once(vehicles, duration_s, keep=keep, drain_timeout_s=drain_timeout_s, warmup_s=warmup_s,
-                            ingest_workers=ingest_workers, database_url=database_url)
+                            ingest_workers=ingest_workers, database_url=database_url, pin=pin)
     outcome.database = database
     return outcome
 
 
+def _pinned(cpu: int | None):  # type: ignore[no-untyped-def]
+    """A ``preexec_fn`` that confines the child (and what it starts) to one CPU; None: not pinned."""
+    return None if cpu is None else (lambda: os.sched_setaffinity(0, {cpu}))
+
+
 def _run_once(vehicles: int, duration_s: float, *, keep: Path | None, drain_timeout_s: float, warmup_s: float,
-              ingest_workers: int, database_url: str | None) -> Outcome:
+              ingest_workers: int, database_url: str | None, pin: bool = False) -> Outcome:
     outcome = Outcome(vehicles, duration_s, warmup_s=warmup_s, ingest_workers=ingest_workers)
     with tempfile.TemporaryDirectory(prefix="bench-load-") as tmp:
         workdir = keep or Path(tmp)
@@ -301,7 +308,7 @@ def _run_once(vehicles: int, duration_s: float, *, keep: Path | None, drain_time
         with open(workdir / "serve.log", "wb") as serve_out, open(workdir / "fleet.log", "wb") as fleet_out:
             serve = subprocess.Popen(adhesion("serve", "--port", str(http_port), "--latency-log", str(latency_log),
                                               "--ingest-workers", str(ingest_workers)),
-                                     env=env, cwd=workdir, stdout=serve_out, stderr=subprocess.STDOUT)
+                                     env=env, cwd=workdir, stdout=serve_out, stderr=subprocess.STDOUT, preexec_fn=_pinned(0 if pin else None))
             try:
                 _wait_http(http_port, serve)
                 workers = {f"worker {i + 1}": pid for i, pid in enumerate(children_of(serve.pid, ingest_workers - 1))} if ingest_workers > 1 else {}
@@ -312,7 +319,7 @@ def _run_once(vehicles: int, duration_s: float, *, keep: Path | None, drain_time
                 fleet = subprocess.Popen(
                     adhesion("fleet", "--vehicles", str(vehicles), "--duration", str(duration_s), "--prerecorded",
                              "--connect", endpoint, "--publish-log", str(publish_log)),
-                    env=env, cwd=workdir, stdout=fleet_out, stderr=subprocess.STDOUT)
+                    env=env, cwd=workdir, stdout=fleet_out, stderr=subprocess.STDOUT, preexec_fn=_pinned(1 if pin else None))
                 outcome.affinity = {"serve": cpus_of(serve.pid), "fleet": cpus_of(fleet.pid)}
                 with CpuSampler({"serve": serve.pid, "fleet": fleet.pid, **workers}) as sampler:
                     outcome.cpu_s["fleet"] = wait_cpu(fleet, duration_s + 300)  # it exits once it has published and saved its log
@@ -461,7 +468,7 @@ def report(o: Outcome) -> None:
         ("fleet: cores while publishing, CPU per frame", f"{o.fleet_publish_cpu_s / wall:.2f}, {fleet_ms:.2f} ms"),
         ("fleet share of the CPU used while publishing", f"{100 * o.fleet_publish_cpu_s / max(o.fleet_publish_cpu_s + o.publish_cpu_s.get('serve', 0), 1e-9):.0f} %"),
         ("CPU whole runs serve / fleet (s, start-up included)", f"{o.cpu_s.get('serve', 0):.1f} / {o.cpu_s.get('fleet', 0):.1f}"),
-        ("CPUs allowed serve / fleet (same cores, not pinned)", f"{o.affinity.get('serve', '?')} / {o.affinity.get('fleet', '?')}"),
+        ("CPUs allowed serve / fleet", f"{o.affinity.get('serve', '?')} / {o.affinity.get('fleet', '?')}"),
         *((f"stage {name} (s)", f"{value:.4f}") for name, value in sorted(o.stages.items())),
     ]
     width = max(len(name) for name, _ in rows)
@@ -484,6 +491,8 @@ def main() -> int:
     parser.add_argument("--warmup", type=float, default=30.0, help="seconds at the start left out of the second latency figure")
     parser.add_argument("--keep", type=Path, default=None, metavar="DIR", help="keep the database and logs here")
     parser.add_argument("--ingest-workers", type=int, default=1, metavar="N", help="serve --ingest-workers N (default 1)")
+    parser.add_argument("--pin", action="store_true",
+                        help="serve (router, API, its workers) on CPU 0 and the fleet on CPU 1: one worker's capacity on one core")
     parser.add_argument("--database", choices=("sqlite", "postgresql"), default="sqlite",
                         help="SQLite in the run's directory, or a private database on the local PostgreSQL (ADHESION_TEST_POSTGRES_URL)")
     args = parser.parse_args()
@@ -497,7 +506,7 @@ def main() -> int:
     best = None
     for n in counts:
         outcome = run_once(n, args.duration, keep=args.keep / str(n) if args.keep else None, drain_timeout_s=args.drain_timeout, warmup_s=args.warmup,
-                           ingest_workers=args.ingest_workers, database=args.database)
+                           ingest_workers=args.ingest_workers, database=args.database, pin=args.pin)
         report(outcome)
         if not outcome.holds:
             break
