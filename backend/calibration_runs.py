@@ -63,6 +63,7 @@ def simulate_calibration_runs(
     seeds: Sequence[int] = (101,),
     duration_s: float = 60.0,
     slope_factor: float | None = None,
+    slope_exponent: float | None = None,
     sensor_grade: str = "mems",
     irregularities: Sequence[str] = ("high", "low"),
     curvatures_1pm: Sequence[float] = DEFAULT_CURVATURES_1PM,
@@ -73,8 +74,12 @@ def simulate_calibration_runs(
     excitation, and a real network has good and poor track side by side. Curved runs alternate
     left- and right-hand curves (the estimators use the magnitude; a gyro bias adds to one and
     subtracts from the other). The manifest records each run's curvature; the fit uses the
-    curvature the estimators measure, as in service.
+    curvature the estimators measure, as in service. ``slope_factor`` (a constant) or
+    ``slope_exponent`` (the rule (μ0/0.30)^p) is the simulator's low-adhesion creep-slope
+    assumption (estimator/contact/polach.py); neither: the default μ0/0.30.
     """
+    if slope_factor is not None and slope_exponent is not None:
+        raise ValueError("give slope_factor or slope_exponent, not both")
     folder.mkdir(parents=True, exist_ok=True)
     length_m = max(speeds_kmh) / 3.6 * duration_s + 400.0
     runs = []
@@ -91,7 +96,7 @@ def simulate_calibration_runs(
         request = SimulationRequest(
             vehicle_class=vehicle_class, line_id=line.line_id, from_m=100.0, to_m=100.0 + length,
             speed_kmh=speed, mu_default=mu, mu_patches=(), seed=seed, irregularity=irregularity,
-            sensor_grade=sensor_grade, slope_factor=slope_factor, fleet="calibration",
+            sensor_grade=sensor_grade, slope_factor=slope_factor, slope_exponent=slope_exponent, fleet="calibration",
             vehicle_id=f"{vehicle_class}-cal", leading_end="A", dtype="f4", start=CALIBRATION_START,
         )
         simulate_to_files(request, line, folder / name)

@@ -18,6 +18,7 @@ from backend.simulate.recorder import SimulationRequest, simulate_to_files
 from backend.simulate.route import RouteError
 from backend.storage import network_store
 from backend.storage.db import make_engine, session_factory
+from estimator.contact.polach import SLOPE_EXPONENT_RANGE
 from estimator.vehicles import VEHICLE_CLASSES
 
 
@@ -35,7 +36,11 @@ def register(commands: argparse._SubParsersAction) -> None:  # type: ignore[type
     sim.add_argument("--seed", type=int, default=0)
     sim.add_argument("--irregularity", choices=["low", "high"], default="high", help="track quality (German spectra)")
     sim.add_argument("--sensor-grade", choices=["mems", "fog"], default="mems")
-    sim.add_argument("--slope-factor", type=float, default=None, help="low-adhesion creep-slope assumption (default: μ/0.30)")
+    sim.add_argument("--slope-factor", type=float, default=None,
+                     help="low-adhesion creep-slope assumption: a constant factor × wet rail below μ 0.30 (default: μ/0.30)")
+    sim.add_argument("--slope-exponent", type=float, default=None, metavar="P",
+                     help="low-adhesion creep-slope rule (μ/0.30)^P × wet rail, continuous at wet rail; "
+                          "1 = the default, 0.5 = mild (exclusive with --slope-factor)")
     sim.add_argument("--fleet", default="sim")
     sim.add_argument("--vehicle-id", default=None, help="default: <class>-<seed>")
     sim.add_argument("--leading-end", choices=["A", "B"], default="A")
@@ -79,6 +84,12 @@ def _request(args: argparse.Namespace) -> SimulationRequest:
         raise CliError("--speed-kmh must be between 10 and 250")
     if args.slope_factor is not None and not (0.0 < args.slope_factor <= 1.0):
         raise CliError("--slope-factor must be in (0, 1]")
+    if args.slope_exponent is not None:
+        lo, hi = SLOPE_EXPONENT_RANGE
+        if not (lo <= args.slope_exponent <= hi):  # (also refuses nan)
+            raise CliError(f"--slope-exponent must be between {lo:g} and {hi:g}")
+        if args.slope_factor is not None:
+            raise CliError("--slope-factor and --slope-exponent are exclusive (a constant factor or a rule in μ, not both)")
     for name in ("from_m", "to_m"):
         if not math.isfinite(getattr(args, name)):
             raise CliError(f"--{name.replace('_', '-')} must be a finite number")
@@ -99,6 +110,7 @@ def _request(args: argparse.Namespace) -> SimulationRequest:
         vehicle_class=args.vehicle_class, line_id=args.line, from_m=args.from_m, to_m=args.to_m,
         speed_kmh=args.speed_kmh, mu_default=args.mu, mu_patches=patches, seed=args.seed,
         irregularity=args.irregularity, sensor_grade=args.sensor_grade, slope_factor=args.slope_factor,
+        slope_exponent=args.slope_exponent,
         fleet=args.fleet, vehicle_id=vehicle_id, leading_end=args.leading_end, dtype=args.dtype,
         start=_start(args.start),
     )

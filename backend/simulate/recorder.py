@@ -43,6 +43,9 @@ class SimulationRequest:
     dtype: str
     start: dt.datetime
     vehicle: VehicleParams | None = None  # the simulated vehicle's own parameters (None: the class's)
+    #: The continuous low-adhesion slope rule (mu0/0.30)**p instead of a constant ``slope_factor``
+    #: (exclusive with it); None: p = 1, the default mu0/0.30. See estimator/contact/polach.py.
+    slope_exponent: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -73,6 +76,7 @@ def run_spec(request: SimulationRequest, route: Route) -> RunSpec:
         sensor_grade=request.sensor_grade,
         seed=request.seed,
         slope_factor=request.slope_factor,
+        slope_exponent=request.slope_exponent,
         vehicle=request.vehicle,
     )
 
@@ -146,6 +150,7 @@ def _write_truth_json(path: Path, request: SimulationRequest, route: Route, run:
         "irregularity": request.irregularity,
         "sensor_grade": request.sensor_grade,
         "slope_factor": request.slope_factor,
+        "slope_exponent": request.slope_exponent,
         "fleet": unit.fleet,
         "vehicle_id": unit.vehicle_id,
         "boot_id": unit.boot_id,

@@ -48,7 +48,16 @@ from estimator.vehicles import VEHICLE_CLASSES  # noqa: E402
 from estimator.vehicles.mismatch import mismatched  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
-SLOPE_SETTINGS = {"default (slope ∝ μ0/0.30)": None, "mild (slope 0.5 × wet)": 0.5}
+#: label → (tag, slope_factor, slope_exponent, first test seed) of each setting of the simulator's
+#: low-adhesion creep-slope assumption (estimator/contact/polach.py). The flat "mild" one is
+#: discontinuous at wet rail (1 × wet at μ0 0.30, 0.5 × wet just below); the continuous one is
+#: (μ0/0.30)^0.5 and runs on the same test runs (seeds, lines, patches, vehicles) as the flat one,
+#: so the two differ only in the slope rule.
+SLOPE_SETTINGS = {
+    "default (slope ∝ μ0/0.30)": ("default", None, None, 5000),
+    "mild (slope 0.5 × wet)": ("mild", 0.5, None, 5100),
+    "mild, continuous (slope = √(μ0/0.30) × wet)": ("sqrt", None, 0.5, 5100),
+}
 
 
 @dataclass(frozen=True)
@@ -72,7 +81,8 @@ def curvy_line(rng: np.random.Generator, length_m: float, line_id: str) -> Track
     return TrackLine(line_id, line_id, (LinePart(lon, lat, cumulative_length_m(lon, lat)),))
 
 
-def test_runs(vehicle_class: str, slope: float | None, count: int, seed0: int) -> list[TestRun]:
+def test_runs(vehicle_class: str, slope: float | None, count: int, seed0: int,
+              slope_exponent: float | None = None) -> list[TestRun]:
     runs = []
     for k in range(count):
         rng = np.random.default_rng(seed0 + k)
@@ -89,7 +99,7 @@ def test_runs(vehicle_class: str, slope: float | None, count: int, seed0: int) -
             vehicle_class=vehicle_class, line_id=line.line_id, from_m=50.0, to_m=50.0 + length,
             speed_kmh=float(rng.uniform(60.0, 200.0)), mu_default=background, mu_patches=tuple(patches),
             seed=seed0 + k, irregularity=str(rng.choice(["low", "high"])), sensor_grade="mems", slope_factor=slope,
-            fleet="test", vehicle_id=f"{vehicle_class}-t{k}", leading_end=str(rng.choice(["A", "B"])),
+            slope_exponent=slope_exponent, fleet="test", vehicle_id=f"{vehicle_class}-t{k}", leading_end=str(rng.choice(["A", "B"])),
             dtype=str(rng.choice(["f4", "i2"])), start=dt.datetime(2026, 11, 2, 6, 0, tzinfo=dt.UTC),
             vehicle=mismatched(VEHICLE_CLASSES[vehicle_class], rng, 0.10),
         )
@@ -122,15 +132,18 @@ def score_records(run: TestRun, records: list[EstimateRecord], truth_csv: Path, 
 
 
 def evaluate(vehicle_class: str, slope: float | None, n_runs: int, work: Path,
-             curvatures_1pm: tuple[float, ...] = DEFAULT_CURVATURES_1PM) -> tuple[dict[str, Score], list]:
+             curvatures_1pm: tuple[float, ...] = DEFAULT_CURVATURES_1PM, slope_exponent: float | None = None,
+             seed0: int | None = None) -> tuple[dict[str, Score], list]:
     specs = production_specs()
-    manifest = simulate_calibration_runs(vehicle_class, work / "cal", slope_factor=slope, duration_s=40.0,
-                                         speeds_kmh=(60.0, 100.0, 140.0, 180.0, 200.0), curvatures_1pm=curvatures_1pm)
+    manifest = simulate_calibration_runs(vehicle_class, work / "cal", slope_factor=slope, slope_exponent=slope_exponent,
+                                         duration_s=40.0, speeds_kmh=(60.0, 100.0, 140.0, 180.0, 200.0),
+                                         curvatures_1pm=curvatures_1pm)
     calibration = calibrate(read_manifest(manifest), (*specs, baseline_spec()), source="accuracy report")
     calibrations = Calibrations([calibration])
     scores: dict[str, list[Score]] = {}
     traces = []
-    for run in test_runs(vehicle_class, slope, n_runs, seed0=5000 + 100 * (slope is not None)):
+    seed0 = 5000 + 100 * (slope is not None) if seed0 is None else seed0
+    for run in test_runs(vehicle_class, slope, n_runs, seed0=seed0, slope_exponent=slope_exponent):
         out = work / f"{run.request.vehicle_id}.msgpack"
         result = simulate_to_files(run.request, run.line, out)
         matcher = MapMatcher([run.line])
@@ -187,6 +200,9 @@ def main() -> None:
     parser.add_argument("--classes", nargs="+", default=["mbv1", "mk3-bt10"])
     parser.add_argument("--straight-calibration", action="store_true",
                         help="calibrate on straight runs only (the report before the curvature axis)")
+    parser.add_argument("--settings", nargs="+", choices=[tag for tag, *_ in SLOPE_SETTINGS.values()],
+                        default=[tag for tag, *_ in SLOPE_SETTINGS.values()],
+                        help="slope settings to run (default: all; a subset should go with --out elsewhere)")
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "estimators" / "accuracy.md",
                         help="where to write the report (its .json beside it); images go to docs/img only by default")
     args = parser.parse_args()
@@ -204,15 +220,20 @@ def main() -> None:
            "",
            "How the fused value is weighted, what was tried, and why the mild setting's false alarms are physics: "
            "[fusion.md](fusion.md).", ""]
+    if set(args.settings) != {tag for tag, *_ in SLOPE_SETTINGS.values()}:
+        out += [f"Slope settings run: {', '.join(args.settings)} (of {len(SLOPE_SETTINGS)}).", ""]
     summary_json = {}
     for vehicle_class in args.classes:
-        for label, slope in SLOPE_SETTINGS.items():
+        for label, (tag_name, slope, exponent, seed0) in SLOPE_SETTINGS.items():
+            if tag_name not in args.settings:
+                continue
             with tempfile.TemporaryDirectory() as tmp:
-                scores, traces = evaluate(vehicle_class, slope, args.runs, Path(tmp), curvatures)
+                scores, traces = evaluate(vehicle_class, slope, args.runs, Path(tmp), curvatures,
+                                          slope_exponent=exponent, seed0=seed0)
             out += [f"## {vehicle_class}, low-adhesion slope assumption: {label}", "", *table(scores), ""]
             print("\n".join(out[-len(scores) - 3:]), flush=True)
             summary_json[f"{vehicle_class} / {label}"] = {k: v.summary() for k, v in scores.items()}
-            tag = f"{vehicle_class}_{'default' if slope is None else 'mild'}"
+            tag = f"{vehicle_class}_{tag_name}"
             run, records, _ = traces[0]
             default_out = args.out == ROOT / "docs" / "estimators" / "accuracy.md"
             image = (ROOT / "docs" / "img" if default_out else args.out.parent) / f"accuracy_{tag}.png"

@@ -35,6 +35,25 @@ which the force saturates stays that of wet rail, so the slope falls in
 proportion to mu0).  This is an *assumption*; it is what makes the vehicle
 dynamics change with mu, and callers can and should vary it.
 
+Two ways to vary it:
+
+* a constant ``slope_factor`` for every ``mu0 < 0.30`` (e.g. 0.5).  This is
+  *discontinuous* at wet rail: 1.0 x wet at 0.30, ``slope_factor`` x wet just
+  below it, so a rail at 0.29 gets the slope of a contaminated one;
+* a ``slope_exponent`` p, the power-law family that contains the default and is
+  continuous at wet rail (:func:`low_slope_factor`)::
+
+      slope_factor = (mu0 / 0.30) ** p,   0 <= p <= 2
+
+  p = 1 is the default (self-similar), p = 0 keeps wet rail's slope at every mu0
+  (a contaminant that lowers only the friction limit, the classical Carter /
+  Kalker picture in which the initial slope is elastic), and p = 0.5 -- the
+  geometric (log) midpoint of those two limits -- is the "mild, continuous"
+  assumption: the slope falls as sqrt(mu0), 0.41 x wet at 0.05, 0.95 x wet at
+  0.27.  Polach's own dry -> wet sets fall more steeply than the default
+  (slope 0.70 -> 0.20 of Kalker for mu0 0.55 -> 0.30, i.e. p ~ 2), hence the
+  upper limit.
+
 The initial slope of Polach's formula is ``dF/ds|_0 = (k_A + k_S)/2 * G a b c_jj``,
 i.e. ``(k_A + k_S)/2`` times Kalker's linear value
 (:func:`initial_slope_ratio`): dry 0.70, wet 0.20.
@@ -134,7 +153,64 @@ def default_low_slope_factor(mu0: float) -> float:
     return float(min(1.0, mu0 / MU0_WET))
 
 
-def low_adhesion(mu0: float, slope_factor: float | None = None) -> PolachParams:
+#: Exponent p of the default low-adhesion slope rule ``(mu0 / 0.30) ** p`` [-].
+DEFAULT_SLOPE_EXPONENT = 1.0
+#: Exponent of the "mild, continuous" rule: slope ~ sqrt(mu0) below wet rail [-].
+MILD_SLOPE_EXPONENT = 0.5
+#: Allowed range of the slope exponent [-] (0: wet rail's slope at every mu0; 2: about
+#: the fall of Polach's own dry -> wet sets).
+SLOPE_EXPONENT_RANGE = (0.0, 2.0)
+
+
+def check_slope_exponent(slope_exponent: float) -> float:
+    """The exponent as a float, or ``ValueError`` outside :data:`SLOPE_EXPONENT_RANGE` (or not finite)."""
+    p = float(slope_exponent)
+    lo, hi = SLOPE_EXPONENT_RANGE
+    if not (math.isfinite(p) and lo <= p <= hi):
+        raise ValueError(f"slope_exponent must lie in [{lo:g}, {hi:g}], got {slope_exponent!r}")
+    return p
+
+
+def low_slope_factor(mu0: float, slope_exponent: float | None = None) -> float:
+    """Slope factor below wet rail from the power-law rule ``(mu0 / 0.30) ** p``.
+
+    Continuous at wet rail for every p (1 at ``mu0 = 0.30``) and monotone in
+    mu0: the lower the friction, the lower (p > 0) or equal (p = 0) the slope.
+    The creepage at which the force saturates scales as
+    ``mu0 / slope ~ mu0 ** (1 - p)``: constant for p = 1 (self-similar, the
+    default), falling with mu0 for p < 1 (a contaminant that lowers the
+    friction limit more than the tangential stiffness of the contact).
+
+    Parameters
+    ----------
+    mu0 : float
+        Friction coefficient, 0 < mu0 [-] (clipped to 1 at and above 0.30).
+    slope_exponent : float, optional
+        p, 0 <= p <= 2 [-].  ``None`` (or 1): :func:`default_low_slope_factor`,
+        bit for bit.  :data:`MILD_SLOPE_EXPONENT` (0.5): the mild, continuous
+        assumption (0.41 x wet at 0.05, 0.95 x wet at 0.27).
+
+    Returns
+    -------
+    float
+        Initial creep slope relative to wet rail, in (0, 1] [-].
+
+    Raises
+    ------
+    ValueError
+        Exponent outside [0, 2] or not finite; mu0 not positive.
+    """
+    if not mu0 > 0.0:
+        raise ValueError(f"mu0 must be positive, got {mu0!r}")
+    if slope_exponent is None:
+        return default_low_slope_factor(mu0)
+    p = check_slope_exponent(slope_exponent)
+    if p == DEFAULT_SLOPE_EXPONENT:
+        return default_low_slope_factor(mu0)
+    return float(min(1.0, (mu0 / MU0_WET) ** p))
+
+
+def low_adhesion(mu0: float, slope_factor: float | None = None, slope_exponent: float | None = None) -> PolachParams:
     """Low-adhesion (wet-leaf, contaminated) set below wet rail.
 
     ``A, B`` of wet rail; ``k_A = 0.30 * slope_factor``, ``k_S = 0.10 * slope_factor``.
@@ -144,12 +220,19 @@ def low_adhesion(mu0: float, slope_factor: float | None = None) -> PolachParams:
     mu0 : float
         Friction coefficient, 0 < mu0 <= 0.30 [-].
     slope_factor : float, optional
-        Initial creep slope relative to wet rail, 0 < slope_factor <= 1 [-].
-        Default :func:`default_low_slope_factor` (``mu0 / 0.30``).
+        Initial creep slope relative to wet rail, 0 < slope_factor <= 1 [-],
+        the same for every mu0 (discontinuous at wet rail unless 1).
+        Default :func:`low_slope_factor` with ``slope_exponent``.
+    slope_exponent : float, optional
+        p of the rule ``slope_factor = (mu0 / 0.30) ** p``, 0 <= p <= 2 [-]
+        (see :func:`low_slope_factor`); ``None``: p = 1 (``mu0 / 0.30``).
+        Exclusive with ``slope_factor``.
     """
     if not (0.0 < mu0 <= MU0_WET + 1e-12):
         raise ValueError(f"low_adhesion needs 0 < mu0 <= {MU0_WET}, got {mu0!r}")
-    sf = default_low_slope_factor(mu0) if slope_factor is None else float(slope_factor)
+    if slope_factor is not None and slope_exponent is not None:
+        raise ValueError("give slope_factor (a constant) or slope_exponent (a rule in mu0), not both")
+    sf = low_slope_factor(mu0, slope_exponent) if slope_factor is None else float(slope_factor)
     if not (0.0 < sf <= 1.0):
         raise ValueError(f"slope_factor must lie in (0, 1], got {slope_factor!r}")
     return PolachParams(
@@ -162,7 +245,7 @@ def low_adhesion(mu0: float, slope_factor: float | None = None) -> PolachParams:
     )
 
 
-def params_for_mu(mu0: float, slope_factor: float | None = None) -> PolachParams:
+def params_for_mu(mu0: float, slope_factor: float | None = None, slope_exponent: float | None = None) -> PolachParams:
     """Parameter set for any mu0: low family below wet, the fit from wet to dry,
     dry reduction factors above dry.
 
@@ -170,11 +253,16 @@ def params_for_mu(mu0: float, slope_factor: float | None = None) -> PolachParams
     ----------
     mu0 : float
         Friction coefficient [-].
-    slope_factor : float, optional
-        Only used below wet rail (see :func:`low_adhesion`).
+    slope_factor, slope_exponent : float, optional
+        The low-adhesion slope assumption, only used below wet rail (see
+        :func:`low_adhesion`); at most one of them.  The exponent is checked at every mu0.
     """
+    if slope_factor is not None and slope_exponent is not None:
+        raise ValueError("give slope_factor (a constant) or slope_exponent (a rule in mu0), not both")
+    if slope_exponent is not None:
+        check_slope_exponent(slope_exponent)
     if mu0 < MU0_WET:
-        return low_adhesion(mu0, slope_factor)
+        return low_adhesion(mu0, slope_factor, slope_exponent)
     if mu0 <= MU0_DRY:
         return interpolated(mu0)
     return PolachParams(mu0=mu0, A=DRY.A, B=DRY.B, k_A=DRY.k_A, k_S=DRY.k_S, name=f"dry mu0={mu0:.3g}")

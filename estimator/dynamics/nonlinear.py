@@ -416,9 +416,14 @@ class FrictionProfile:
         object.__setattr__(self, "params", tuple(self.params))
 
     @classmethod
-    def from_mu(cls, x0: float, dx: float, mu, slope_factor: float | None = None) -> "FrictionProfile":
-        """Build from mu0 samples via :func:`estimator.contact.polach.params_for_mu`."""
-        return cls(x0, dx, tuple(params_for_mu(float(m), slope_factor) for m in np.atleast_1d(mu)))
+    def from_mu(cls, x0: float, dx: float, mu, slope_factor: float | None = None,
+                slope_exponent: float | None = None) -> "FrictionProfile":
+        """Build from mu0 samples via :func:`estimator.contact.polach.params_for_mu`.
+
+        ``slope_factor`` (a constant) or ``slope_exponent`` (``(mu0 / 0.30) ** p``) is the
+        low-adhesion creep-slope assumption below wet rail; neither: ``mu0 / 0.30``.
+        """
+        return cls(x0, dx, tuple(params_for_mu(float(m), slope_factor, slope_exponent) for m in np.atleast_1d(mu)))
 
     @classmethod
     def constant(cls, params: PolachParams) -> "FrictionProfile":

@@ -115,8 +115,13 @@ class RunSpec:
     output_rate_hz : float
         Channel rate [Hz]; 1000 / output_rate_hz must be an integer (default 200).
     slope_factor : float or None
-        Low-adhesion creep-slope assumption (see :mod:`estimator.contact.polach`);
-        ``None`` = the default ``mu0 / 0.30``.
+        Low-adhesion creep-slope assumption (see :mod:`estimator.contact.polach`):
+        a constant factor relative to wet rail for every mu0 < 0.30, 0 < sf <= 1;
+        ``None`` = the rule of ``slope_exponent``.
+    slope_exponent : float or None
+        The continuous alternative to ``slope_factor`` (exclusive with it):
+        sf = (mu0 / 0.30) ** p, 0 <= p <= 2 (:func:`estimator.contact.polach.low_slope_factor`);
+        ``None`` = p = 1, the default ``mu0 / 0.30``.  0.5 is the "mild, continuous" setting.
     integrator_rate_hz : float
         RK4 rate, also the sensor model's input rate [Hz]; a multiple of
         ``output_rate_hz``.  Default 1000 (the reference).  400 is the fleet /
@@ -137,6 +142,7 @@ class RunSpec:
     slope_factor: float | None = None
     integrator_rate_hz: float = 1000.0
     vehicle: VehicleParams | None = None
+    slope_exponent: float | None = None
 
 
 @dataclass(frozen=True)
@@ -244,7 +250,7 @@ def _friction_field(spec: RunSpec, s_lo: float, s_hi: float, duration: float) ->
 
     def prm(mu: float):
         if mu not in cache:
-            cache[mu] = params_for_mu(mu, spec.slope_factor)
+            cache[mu] = params_for_mu(mu, spec.slope_factor, spec.slope_exponent)
         return cache[mu]
 
     entries = []

@@ -145,3 +145,15 @@ def test_stable_at_200_on_dry_and_wet_hunting_at_very_low_adhesion(params):
     assert amp[0.038] > 0.6 * P.flangeway_clearance
     if params is MBV1:
         assert amp[0.072] > 0.6 * P.flangeway_clearance
+
+
+def test_friction_profile_carries_the_slope_exponent():
+    mu = [0.4, 0.27, 0.05]
+    table = nl.FrictionProfile.from_mu(0.0, 100.0, mu, slope_exponent=0.5).table()
+    assert np.allclose(table[:, 0], mu)
+    assert table[0, 3] == pytest.approx(2.8 * 0.4 - 0.54)  # above wet rail: the wet-dry fit, unchanged
+    assert np.allclose(table[1:, 3], 0.30 * np.sqrt(np.array(mu[1:]) / 0.30), rtol=1e-12)
+    assert np.allclose(table[1:, 4], 0.10 * np.sqrt(np.array(mu[1:]) / 0.30), rtol=1e-12)
+    default = nl.FrictionProfile.from_mu(0.0, 100.0, mu).table()
+    assert np.array_equal(nl.FrictionProfile.from_mu(0.0, 100.0, mu, slope_exponent=1.0).table(), default)
+    assert np.all(table[1:, 3] > default[1:, 3])

@@ -111,3 +111,61 @@ def test_low_adhesion_family():
         forces = [-creep_forces(polach.params_for_mu(m), s, 0, 30.0, Q, A_SEMI, B_SEMI, C11, C22, G)[0]
                   for m in (0.02, 0.05, 0.1, 0.2, 0.3, 0.4, 0.55)]
         assert forces == sorted(forces)
+
+
+def _slope(p):
+    """Initial creep slope relative to wet rail."""
+    return polach.initial_slope_ratio(p) / polach.initial_slope_ratio(WET)
+
+
+def test_continuous_slope_rule_values():
+    # sf = (mu0 / 0.30) ** 0.5: 0.41 x wet at 0.05, 0.71 at 0.15, 0.95 at 0.27
+    for mu, sf in ((0.05, math.sqrt(0.05 / 0.30)), (0.15, math.sqrt(0.5)), (0.27, math.sqrt(0.9))):
+        p = polach.params_for_mu(mu, slope_exponent=0.5)
+        assert (p.A, p.B) == (WET.A, WET.B)
+        assert (p.k_A, p.k_S) == pytest.approx((0.30 * sf, 0.10 * sf), rel=1e-12)
+        assert polach.low_slope_factor(mu, polach.MILD_SLOPE_EXPONENT) == pytest.approx(sf, rel=1e-12)
+    assert polach.low_slope_factor(0.05, 0.5) == pytest.approx(0.408, abs=1e-3)
+    assert polach.low_slope_factor(0.27, 0.5) == pytest.approx(0.949, abs=1e-3)
+    # milder than the default below wet rail, monotone in mu0
+    mus = np.linspace(0.01, 0.299, 60)
+    mild = np.array([_slope(polach.params_for_mu(float(m), slope_exponent=0.5)) for m in mus])
+    dflt = np.array([_slope(polach.params_for_mu(float(m))) for m in mus])
+    assert np.all(np.diff(mild) > 0) and np.all(mild > dflt)
+    # p = 1 is the default bit for bit; p = 0 keeps wet rail's slope
+    for mu in (0.02, 0.05, 0.072, 0.15, 0.29):
+        assert polach.params_for_mu(mu, slope_exponent=1.0) == polach.params_for_mu(mu)
+        assert polach.low_slope_factor(mu, None) == polach.default_low_slope_factor(mu)
+        assert _slope(polach.params_for_mu(mu, slope_exponent=0.0)) == pytest.approx(1.0)
+    # above wet rail the exponent changes nothing
+    for mu in (0.30, 0.4, 0.55, 0.7):
+        assert polach.params_for_mu(mu, slope_exponent=0.5) == polach.params_for_mu(mu)
+
+
+def test_continuous_slope_rule_is_continuous_at_wet_rail_and_the_flat_one_is_not():
+    below, at = 0.30 - 1e-9, 0.30
+    for p in (0.5, 1.0, 2.0):
+        assert _slope(polach.params_for_mu(below, slope_exponent=p)) == pytest.approx(_slope(polach.params_for_mu(at)), abs=1e-8)
+    # the constant factor jumps from 1 x wet at 0.30 to 0.5 x wet just below
+    assert _slope(polach.params_for_mu(below, slope_factor=0.5)) == pytest.approx(0.5)
+    assert _slope(polach.params_for_mu(at, slope_factor=0.5)) == pytest.approx(1.0)
+    # a dry rail at 0.29 and a leaf patch at 0.05: the same slope under the flat rule, not under the continuous one
+    assert polach.params_for_mu(0.29, slope_factor=0.5).k_A == polach.params_for_mu(0.05, slope_factor=0.5).k_A
+    assert polach.params_for_mu(0.29, slope_exponent=0.5).k_A > 2.0 * polach.params_for_mu(0.05, slope_exponent=0.5).k_A
+
+
+@pytest.mark.parametrize("bad", [-0.1, 2.5, math.nan, math.inf])
+def test_slope_exponent_is_validated(bad):
+    with pytest.raises(ValueError, match="slope_exponent must lie in"):
+        polach.low_adhesion(0.05, slope_exponent=bad)
+    with pytest.raises(ValueError, match="slope_exponent must lie in"):
+        polach.params_for_mu(0.4, slope_exponent=bad)  # checked above wet rail too
+    with pytest.raises(ValueError, match="slope_exponent must lie in"):
+        polach.low_slope_factor(0.05, bad)
+
+
+def test_slope_factor_and_exponent_are_exclusive():
+    with pytest.raises(ValueError, match="not both"):
+        polach.low_adhesion(0.05, slope_factor=0.5, slope_exponent=0.5)
+    with pytest.raises(ValueError, match="not both"):
+        polach.params_for_mu(0.4, slope_factor=0.5, slope_exponent=0.5)

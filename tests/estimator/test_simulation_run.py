@@ -217,3 +217,27 @@ def test_curves_do_not_add_grid_tones():
     total = power[f > 0.5].sum()
     for tone in (200 / 3.6 / 5.0, 200 / 3.6 / 2.5):  # 11.1 Hz and 22.2 Hz
         assert power[(f > tone - 0.6) & (f < tone + 0.6)].sum() / total < 0.05
+
+
+def test_slope_exponent_reaches_the_simulated_contact():
+    from estimator.simulation.run import _friction_field
+
+    patch = ([200.0], [500.0], [0.05])
+    field = _friction_field(RunSpec("mbv1", 700.0, 120.0, mu_profile=patch, slope_exponent=0.5), 0.0, 800.0, 30.0)
+    table = field.table()[0]
+    low, dry = table[:, 0] == 0.05, table[:, 0] == 0.4
+    assert low.any() and dry.any()
+    assert np.allclose(table[low, 3], 0.30 * math.sqrt(0.05 / 0.30), rtol=1e-12)
+    assert np.allclose(table[dry, 3], 2.8 * 0.4 - 0.54)
+    route = _route(straight=1500.0, arc=0.0, tail=0.0)
+    runs = {p: simulate_run(RunSpec("mbv1", 700.0, 120.0, mu_profile=patch, irregularity="high", seed=5, slope_exponent=p), route)
+            for p in (None, 0.5)}
+    s_w1 = runs[None].s_m + MBV1.wheelset_positions[0]
+    s_w4 = runs[None].s_m + MBV1.wheelset_positions[3]
+    before, inside = s_w1 < 190.0, (s_w4 > 260.0) & (s_w1 < 490.0)
+    fy = {p: r.truth.lateral_creep_force_n for p, r in runs.items()}
+    assert np.array_equal(fy[None][before], fy[0.5][before])  # dry rail: the same contact, bit for bit
+    rms = lambda a: float(np.sqrt(np.mean(a * a)))  # noqa: E731
+    assert rms(fy[0.5][inside] - fy[None][inside]) > 0.2 * rms(fy[None][inside])  # on the leaves: a stiffer contact
+    with pytest.raises(ValueError, match="not both"):
+        simulate_run(RunSpec("mbv1", 700.0, 120.0, slope_factor=0.5, slope_exponent=0.5), route)

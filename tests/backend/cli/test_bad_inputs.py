@@ -157,7 +157,8 @@ def _cases() -> dict[str, Case]:
     for option, value in (("--mu", "-1"), ("--mu", "nan"), ("--speed-kmh", "0"), ("--speed-kmh", "inf"), ("--start", "yesterday"),
                           ("--seed", "x"), ("--mu-profile", "mu.csv"), ("--mu-profile", "mu_huge.csv"), ("--mu-profile", "missing.csv"),
                           ("--mu-profile", "adir"), ("--mu-profile", "garbage"), ("--leaves-at-gel-sites", "-0.5"),
-                          ("--slope-factor", "nan"), ("--vehicle-id", "a/b"), ("--fleet", "*"), ("--out", "no/such/run.msgpack")):
+                          ("--slope-factor", "nan"), ("--slope-exponent", "nan"), ("--slope-exponent", "-1"), ("--slope-exponent", "inf"),
+                          ("--vehicle-id", "a/b"), ("--fleet", "*"), ("--out", "no/such/run.msgpack")):
         cases[f"simulate-{option.strip('-')}-{value.replace('/', '_')}"] = Case((*simulate, option, value))
     for name in ("missing.json", "adir", "empty", "garbage", "json_list"):
         cases[f"serve-config-{name}"] = Case(("serve", "--config", name))

@@ -106,6 +106,23 @@ def test_leading_end_b_and_int16_carry_the_same_motion(workdir: Path, run_a: lis
     assert np.allclose(b_w4, -a_w1, atol=1e-4 * float(np.abs(a_w1).max()))
 
 
+def test_slope_exponent_reaches_the_contact_and_the_metadata(workdir: Path, run_a: list[Frame]) -> None:
+    run_c = simulate(workdir, "c.msgpack", "--save-states", "--slope-exponent", "0.5")
+    assert len(run_c) == len(run_a)
+    meta_a = json.loads((workdir / "a.truth.json").read_text())
+    meta_c = json.loads((workdir / "c.truth.json").read_text())
+    assert (meta_a["slope_factor"], meta_a["slope_exponent"]) == (None, None)
+    assert (meta_c["slope_factor"], meta_c["slope_exponent"]) == (None, 0.5)
+    a, c = np.load(workdir / "a.states.npz"), np.load(workdir / "c.states.npz")
+    chainage = a["chainage_m"]
+    assert np.array_equal(chainage, c["chainage_m"])
+    dry = chainage < 1750.0  # every wheelset before the leaves (1800-2100): the same contact, bit for bit
+    leaves = (chainage > 1850.0) & (chainage < 2050.0)
+    assert np.array_equal(a["lateral_creep_force_n"][dry], c["lateral_creep_force_n"][dry])
+    diff = c["lateral_creep_force_n"][leaves] - a["lateral_creep_force_n"][leaves]
+    assert np.sqrt(np.mean(diff**2)) > 0.2 * np.sqrt(np.mean(a["lateral_creep_force_n"][leaves] ** 2))
+
+
 def test_decreasing_run(workdir: Path) -> None:
     result = run_adhesion("simulate", "--vehicle-class", "mk3-bt10", "--line", "SIM1", "--from-m", "2500", "--to-m", "1500",
                           "--speed-kmh", "100", "--seed", "1", "--out", "down.msgpack.gz", cwd=workdir)
@@ -127,6 +144,10 @@ def test_decreasing_run(workdir: Path) -> None:
         (("--out", "run.txt"), "--out must name"),
         (("--out", "nowhere/run.msgpack"), "no such folder"),
         (("--start", "yesterday"), "ISO 8601"),
+        (("--slope-exponent", "3"), "--slope-exponent must be between 0 and 2"),
+        (("--slope-exponent", "-0.5"), "--slope-exponent must be between 0 and 2"),
+        (("--slope-exponent", "nan"), "--slope-exponent must be between 0 and 2"),
+        (("--slope-exponent", "0.5", "--slope-factor", "0.5"), "exclusive"),
     ],
 )
 def test_bad_input_gives_one_line(workdir: Path, args: tuple[str, ...], fragment: str) -> None:
