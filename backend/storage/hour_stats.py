@@ -20,13 +20,14 @@ minimum, as the hour rows did.
 from __future__ import annotations
 
 import struct
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
 from backend.storage import histogram
+from backend.storage.rollup_cumulative import quantile_rows
 
 VERSION = 1
 _HEADER = struct.Struct("<BBIIdQ")  # hour, width, n_obs, n_passes, mu_min, bin mask
@@ -110,6 +111,21 @@ def observed_hour(blob: bytes | None, hour: int, row: str) -> HourStats:
     if stats is None:
         raise ValueError(f"day row {row} marks hour {hour} observed but holds no statistics for it")
     return stats
+
+
+def hour_of_rows(rows: Sequence[tuple[str, bytes | None]], hour: int, row_suffix: str
+                 ) -> tuple[list[HourStats], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """One hour of many day rows (``(segment_id, hour_stats)``, each marking it observed): their
+    statistics, and the p10 and median μ of each, computed for all rows at once.
+
+    ``row_suffix`` completes each row's name in the error of :func:`observed_hour` (its day and direction).
+    """
+    found = [observed_hour(blob, hour, f"{segment_id} {row_suffix}") for segment_id, blob in rows]
+    if not found:
+        empty = np.zeros(0)
+        return found, empty, empty
+    counts = np.stack([stats.counts for stats in found])
+    return found, quantile_rows(counts, 0.1), quantile_rows(counts, 0.5)
 
 
 def mask_of(hours: Mapping[int, HourStats]) -> int:

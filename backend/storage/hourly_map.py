@@ -12,11 +12,10 @@ import datetime as dt
 from collections import defaultdict
 from zoneinfo import ZoneInfo
 
-import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from backend.storage import hour_stats, rollup_cumulative
+from backend.storage import hour_stats
 from backend.storage.maps_store import DailyRow, baselines
 from backend.storage.models import Pass, Segment, SegmentDayRollup
 
@@ -47,9 +46,7 @@ def daily_hour(session: Session, day: dt.date, hour: int, direction: str, thresh
     ids = [row.segment_id for row in rows]
     vehicles = vehicles_in_hour(session, ids, day, hour, direction, zone)
     baseline = baselines(session, ids, day, direction, threshold)
-    found = [hour_stats.observed_hour(blob, hour, f"{segment_id} {day} {direction}") for segment_id, blob, _ in rows]
-    counts = np.stack([stats.counts for stats in found])
-    p10, median = rollup_cumulative.quantile_rows(counts, 0.1), rollup_cumulative.quantile_rows(counts, 0.5)
+    found, p10, median = hour_stats.hour_of_rows([(segment_id, blob) for segment_id, blob, _ in rows], hour, f"{day} {direction}")
     out = []
     for k, ((segment_id, _, segment), stats) in enumerate(zip(rows, found)):
         days, low = baseline.get(segment_id, (0, 0))

@@ -11,11 +11,10 @@ from __future__ import annotations
 import datetime as dt
 from typing import NamedTuple
 
-import numpy as np
 from sqlalchemy import Text, cast, select
 from sqlalchemy.orm import Session
 
-from backend.storage import bulk_rows, hour_stats, maps_store, rollup_cumulative
+from backend.storage import bulk_rows, hour_stats, maps_store
 from backend.storage.models import Segment, SegmentDayRollup
 
 
@@ -68,15 +67,11 @@ def hour_rows(session: Session, day: dt.date, hour: int, direction: str, thresho
     query = select(r.segment_id, r.hour_stats).where(
         r.local_day == day, r.direction == direction, r.observed_hours.op("&")(1 << hour) != 0
     )
-    found = [(segment_id, hour_stats.observed_hour(blob, hour, f"{segment_id} {day} {direction}"))
-             for segment_id, blob in session.execute(query)]
-    if not found:
-        return []
-    counts = np.stack([stats.counts for _, stats in found])
-    p10, median = rollup_cumulative.quantile_rows(counts, 0.1), rollup_cumulative.quantile_rows(counts, 0.5)
+    rows = session.execute(query).all()
+    found, p10, median = hour_stats.hour_of_rows(rows, hour, f"{day} {direction}")
     return [LayerRow(segment_id, stats.mu_min, float(p10[k]), float(median[k]), stats.n_obs, stats.n_passes,
                      len(vehicles.get(segment_id, ())), (1 << hour) if p10[k] < threshold else 0)
-            for k, (segment_id, stats) in enumerate(found)]
+            for k, ((segment_id, _), stats) in enumerate(zip(rows, found))]
 
 
 def baseline_counts(session: Session, day: dt.date, direction: str, threshold: float) -> dict[str, tuple[int, int]]:

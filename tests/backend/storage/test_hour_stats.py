@@ -98,3 +98,14 @@ def test_merge_in_place_gives_the_value_of_merging_decoded_hours() -> None:
         assert mask == hour_stats.mask_of(expected)
         assert sorted(merged) == sorted(adds) and all(_same(merged[h], expected[h]) for h in adds)
     assert hour_stats.merge(None, {4: _stats([0.1])})[0] == hour_stats.encode({4: _stats([0.1])})  # a row from before the column
+
+
+def test_one_hour_of_many_rows_has_each_rows_quantiles() -> None:
+    rows = [("A", hour_stats.encode({5: _stats([0.03] * 9 + [0.3]), 6: _stats([0.3])})), ("B", hour_stats.encode({5: _stats([0.2, 0.25])}))]
+    found, p10, median = hour_stats.hour_of_rows(rows, 5, "2026-11-02 both")
+    assert [s.n_obs for s in found] == [10, 2]
+    for k, stats in enumerate(found):
+        assert p10[k] == histogram.quantile(stats.counts, 0.1) and median[k] == histogram.quantile(stats.counts, 0.5)
+    assert hour_stats.hour_of_rows([], 5, "x")[0] == []
+    with pytest.raises(ValueError, match="B 2026-11-02 both marks hour 6"):
+        hour_stats.hour_of_rows(rows, 6, "2026-11-02 both")
