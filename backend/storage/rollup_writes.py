@@ -25,7 +25,7 @@ from zoneinfo import ZoneInfo
 
 import numpy as np
 import numpy.typing as npt
-from sqlalchemy import String, bindparam, select, text, tuple_, update
+from sqlalchemy import Row, String, and_, bindparam, func, select, text, tuple_, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
@@ -235,8 +235,9 @@ def _add_running_sums(session: Session, changes: dict[DayKey, _DayChange], low_t
     """The day rows' changes into ``rollup_segment_cumulative``.
 
     The common case (a later pass on a day already observed, the latest day of its segment) is
-    one row per segment and direction, changed in one statement for the batch; a new day, a day
-    before the latest, or rows counted with another threshold go through
+    one row per segment and direction, changed in one statement for the batch; so is a new day
+    after the latest (:func:`_append_days`, one insert). A day before the latest, several days
+    of one pair, or rows counted with another threshold go through
     :func:`rollup_cumulative.add_day`, which inserts and shifts rows (or rebuilds).
     """
     per_pair: dict[tuple[str, str], list[dt.date]] = defaultdict(list)
@@ -253,7 +254,8 @@ def _add_running_sums(session: Session, changes: dict[DayKey, _DayChange], low_t
         for row in session.execute(query):
             later[(row.segment_id, row.direction)].append(row)
     fast = []
-    rebuilt: set[str] = set()  # segments recomputed from their day rows, which hold this whole batch already
+    appended: list[tuple[str, str, dt.date]] = []  # a new day after every row of its pair
+    slow: list[tuple[str, str]] = []
     for pair in pairs:
         days = per_pair[pair]
         change = changes[(pair[0], days[0], pair[1])]
@@ -263,8 +265,14 @@ def _add_running_sums(session: Session, changes: dict[DayKey, _DayChange], low_t
             hist = rollup_cumulative.decode_many([rows[0].mu_hist])[0] + change.counts
             fast.append({"k_segment": pair[0], "k_direction": pair[1], "k_day": days[0], "v_low_delta": change.low_delta,
                          "v_mu_hist": rollup_cumulative.encode(hist)})
-            continue
-        for day in sorted(days):
+        elif len(days) == 1 and change.new_day and not rows:
+            appended.append((pair[0], pair[1], days[0]))
+        else:
+            slow.append(pair)
+    slow.extend(_append_days(session, appended, changes, low_threshold))
+    rebuilt: set[str] = set()  # segments recomputed from their day rows, which hold this whole batch already
+    for pair in sorted(slow):
+        for day in sorted(per_pair[pair]):
             if pair[0] in rebuilt:
                 break
             slow = changes[(pair[0], day, pair[1])]
@@ -273,6 +281,43 @@ def _add_running_sums(session: Session, changes: dict[DayKey, _DayChange], low_t
     fast = [row for row in fast if row["k_segment"] not in rebuilt]  # a rebuild counted them already
     if fast:
         session.execute(_CUM_UPDATE, fast)
+
+
+def _append_days(session: Session, appended: Sequence[tuple[str, str, dt.date]], changes: dict[DayKey, _DayChange],
+                 low_threshold: float) -> list[tuple[str, str]]:
+    """Running-sum rows for new days that come after every row of their segment × direction
+    (a segment's first pass of the day, the usual new day): each is the pair's latest row plus
+    the day's counts, read for the lot and inserted with one statement, as
+    :func:`rollup_cumulative.add_day` would one by one. Returns the pairs it left to
+    ``add_day``: the latest row was counted with another threshold (``add_day`` rebuilds)."""
+    c = _CUM.c
+    latest: dict[tuple[str, str], Row] = {}
+    by_day: dict[dt.date, list[tuple[str, str]]] = defaultdict(list)
+    for segment_id, direction, day in appended:
+        by_day[day].append((segment_id, direction))
+    for day, day_pairs in by_day.items():
+        for chunk in _chunks(day_pairs):
+            before = (select(c.segment_id, c.direction, func.max(c.local_day).label("local_day"))
+                      .where(tuple_(c.segment_id, c.direction).in_(chunk), c.local_day < day)
+                      .group_by(c.segment_id, c.direction).subquery())
+            query = select(c.segment_id, c.direction, c.days_observed, c.days_low, c.low_threshold, c.mu_hist).join(
+                before, and_(c.segment_id == before.c.segment_id, c.direction == before.c.direction, c.local_day == before.c.local_day))
+            latest.update(((row.segment_id, row.direction), row) for row in session.execute(query))
+    rows, left = [], []
+    for segment_id, direction, day in appended:
+        previous = latest.get((segment_id, direction))
+        if previous is not None and previous.low_threshold != low_threshold:
+            left.append((segment_id, direction))
+            continue
+        change = changes[(segment_id, day, direction)]
+        hist = change.counts if previous is None else rollup_cumulative.decode_many([previous.mu_hist])[0] + change.counts
+        rows.append({"segment_id": segment_id, "direction": direction, "local_day": day,
+                     "days_observed": 1 + (previous.days_observed if previous is not None else 0),
+                     "days_low": change.low_delta + (previous.days_low if previous is not None else 0),
+                     "low_threshold": low_threshold, "mu_hist": rollup_cumulative.encode(hist)})
+    if rows:
+        session.execute(_CUM.insert(), rows)
+    return left
 
 
 def _lock_pairs(session: Session, pairs: Sequence[tuple[str, str]]) -> None:
