@@ -17,7 +17,7 @@ was measured and did not carry over to the held-out runs (docs/estimators/fusion
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -62,24 +62,11 @@ def fuse(time_s: float, contributions: Mapping[str, Contribution]) -> FusedEstim
     sigmas = [valid[n].sigma_ln / math.sqrt(min(valid[n].quality, 1.0)) for n in names]
     if len(names) < _SCALAR_MAX and len(set(xs)) == len(xs):
         return _fuse_scalar(time_s, names, xs, sigmas, own)
-    x = np.array(xs)
-    sigma = np.array(sigmas)
-    weights = 1.0 / sigma**2
-    centre = _weighted_median(x, weights)
-    keep = np.abs(x - centre) <= OUTLIER_SIGMAS * sigma
-    if not keep.any():  # everyone disagrees with everyone: trust the most certain
-        keep = weights == weights.max()
-    used = tuple(n for n, k in zip(names, keep) if k)
-    mean = float(np.sum(weights[keep] * x[keep]) / np.sum(weights[keep]))
-    fused_sigma = math.sqrt(1.0 / float(np.sum(weights[keep])))
-    if len(x) > 1:
-        # Inflate by the spread the estimators show, counting the ones dropped as outliers too:
-        # a disagreement is a reason for less confidence even when it does not move the value.
-        chi2 = float(np.sum(weights * (x - mean) ** 2)) / (len(x) - 1)
-        fused_sigma *= math.sqrt(max(1.0, chi2))
-    confidence = 1.0 / (1.0 + (fused_sigma / HALF_CONFIDENCE_SIGMA) ** 2)
-    mu = math.exp(mean)
-    return FusedEstimate(time_s, mu, confidence, band_of(mu), used, own)
+    # numpy's own arithmetic where Python floats could differ: its weights (inf, not an error,
+    # for a σ whose square underflows), its sort of ties, its pairwise sums of 8 or more
+    weights = (1.0 / np.array(sigmas) ** 2).tolist()
+    order = np.argsort(np.array(xs)).tolist()
+    return _fused(time_s, names, xs, sigmas, weights, order, _numpy_sum, own)
 
 
 #: Up to this many estimators (exclusive) the fusion runs on Python floats (:func:`_fuse_scalar`).
@@ -88,59 +75,70 @@ _SCALAR_MAX = 8
 
 def _fuse_scalar(time_s: float, names: list[str], x: list[float], sigma: list[float],
                  own: Mapping[str, float]) -> FusedEstimate:
-    """:func:`fuse`'s arithmetic on Python floats: the same result, bit for bit (tested).
+    """:func:`fuse` on Python floats alone: the same result as its numpy path, bit for bit (tested).
 
     numpy's sums of fewer than 8 values add left to right from 0.0, its ``a**2`` is ``a*a``,
-    ``argsort`` of distinct values is the sorted order, ``searchsorted`` the first index whose
-    cumulative weight reaches half; ties in ln μ (left to numpy) could order differently.
-    Five estimators' arrays cost numpy ~20 calls of set-up per second of data.
+    ``argsort`` of distinct values is the sorted order; ties in ln μ (left to numpy) could
+    order differently. Five estimators' arrays cost numpy ~20 calls of set-up per second of data.
+    """
+    weights = [1.0 / (s * s) for s in sigma]
+    order = sorted(range(len(x)), key=x.__getitem__)
+    return _fused(time_s, names, x, sigma, weights, order, _left_to_right_sum, own)
+
+
+def _fused(time_s: float, names: list[str], x: list[float], sigma: list[float], weights: list[float],
+           order: list[int], total: Callable[[list[float]], float], own: Mapping[str, float]) -> FusedEstimate:
+    """The fusion of ln μ values ``x`` with σ ``sigma`` (weights ``1 / σ²``), both paths' arithmetic.
+
+    Parameters
+    ----------
+    order : list of int
+        The indices of ``x`` in increasing order (the weighted median's).
+    total : callable
+        How a list of floats is summed: left to right, or numpy's (pairwise from 8 values on,
+        and a numpy float whose division by zero is a NaN, as the numpy path always gave).
     """
     n = len(x)
-    weights = [1.0 / (s * s) for s in sigma]
-    # weighted median (see _weighted_median)
-    order = sorted(range(n), key=x.__getitem__)
-    cumulative, total = [], 0.0
+    # weighted median; where half the weight lies exactly on each side, the midpoint (as numpy's
+    # cumsum and searchsorted gave it: the first index whose cumulative weight reaches half)
+    cumulative, running = [], 0.0
     for i in order:
-        total += weights[i]
-        cumulative.append(total)
-    half = 0.5 * cumulative[-1]
+        running += weights[i]
+        cumulative.append(running)
+    half = 0.5 * running
     i = 0
     while i < n and cumulative[i] < half:
         i += 1
-    if i + 1 < n and abs(cumulative[i] - half) <= 1e-9 * cumulative[-1]:
+    if i + 1 < n and abs(cumulative[i] - half) <= 1e-9 * running:
         centre = 0.5 * (x[order[i]] + x[order[i + 1]])
     else:
         centre = x[order[i]]
-    keep = [abs(x[k] - centre) <= OUTLIER_SIGMAS * sigma[k] for k in range(n)]
-    if not any(keep):  # everyone disagrees with everyone: trust the most certain
+    kept = [k for k in range(n) if abs(x[k] - centre) <= OUTLIER_SIGMAS * sigma[k]]
+    if not kept:  # everyone disagrees with everyone: trust the most certain
         most = max(weights)
-        keep = [w == most for w in weights]
-    used = tuple(name for name, k in zip(names, keep) if k)
-    num = den = 0.0
-    for k in range(n):
-        if keep[k]:
-            num += weights[k] * x[k]
-            den += weights[k]
-    mean = num / den
-    fused_sigma = math.sqrt(1.0 / den)
+        kept = [k for k in range(n) if weights[k] == most]
+    used = tuple(names[k] for k in kept)
+    den = total([weights[k] for k in kept])
+    mean = float(total([weights[k] * x[k] for k in kept]) / den)
+    fused_sigma = math.sqrt(1.0 / float(den))
     if n > 1:
-        spread = 0.0
-        for k in range(n):
-            d = x[k] - mean
-            spread += weights[k] * (d * d)
-        chi2 = spread / (n - 1)
+        # Inflate by the spread the estimators show, counting the ones dropped as outliers too:
+        # a disagreement is a reason for less confidence even when it does not move the value.
+        chi2 = float(total([w * ((v - mean) * (v - mean)) for w, v in zip(weights, x)])) / (n - 1)
         fused_sigma *= math.sqrt(max(1.0, chi2))
     confidence = 1.0 / (1.0 + (fused_sigma / HALF_CONFIDENCE_SIGMA) ** 2)
     mu = math.exp(mean)
     return FusedEstimate(time_s, mu, confidence, band_of(mu), used, own)
 
 
-def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:
-    """The weighted median; where half the weight lies exactly on each side, the midpoint."""
-    order = np.argsort(x)
-    xs, cumulative = x[order], np.cumsum(w[order])
-    half = 0.5 * cumulative[-1]
-    i = int(np.searchsorted(cumulative, half))
-    if i + 1 < len(xs) and abs(cumulative[i] - half) <= 1e-9 * cumulative[-1]:
-        return float(0.5 * (xs[i] + xs[i + 1]))
-    return float(xs[i])
+def _left_to_right_sum(values: list[float]) -> float:
+    """``values`` added in order from 0.0 (not ``sum()``: Python 3.12 compensates its float sums)."""
+    out = 0.0
+    for v in values:
+        out += v
+    return out
+
+
+def _numpy_sum(values: list[float]) -> float:
+    """``np.sum`` of ``values``: a numpy float (its division by zero gives inf or NaN, with a warning)."""
+    return np.sum(np.array(values))  # type: ignore[no-any-return]

@@ -101,3 +101,65 @@ def test_equal_estimates_take_the_numpy_path() -> None:
     tied = {"a": Contribution(0.02, 1.0, 0.2), "b": Contribution(0.02, 0.5, 0.3), "c": Contribution(0.03, 1.0, 0.2)}
     fused = fuse(1.0, tied)
     assert fused.used == ("a", "b", "c") and 0.02 < fused.mu < 0.03
+
+
+def _reference_fuse(time_s: float, contributions: dict[str, Contribution]):
+    """The fusion as it was written on numpy arrays alone (before both paths shared one core)."""
+    import numpy as np
+
+    from estimator.estimation.fusion import HALF_CONFIDENCE_SIGMA, OUTLIER_SIGMAS, FusedEstimate
+
+    own = {name: c.mu for name, c in contributions.items()}
+    valid = {name: c for name, c in contributions.items()
+             if math.isfinite(c.mu) and c.mu > 0 and c.quality > 0 and math.isfinite(c.sigma_ln) and c.sigma_ln > 0}
+    if not valid:
+        return FusedEstimate(time_s, math.nan, 0.0, None, (), own)
+    names = sorted(valid)
+    x = np.array([math.log(valid[n].mu) for n in names])
+    sigma = np.array([valid[n].sigma_ln / math.sqrt(min(valid[n].quality, 1.0)) for n in names])
+    weights = 1.0 / sigma**2
+    order = np.argsort(x)
+    xs, cumulative = x[order], np.cumsum(weights[order])
+    half = 0.5 * cumulative[-1]
+    i = int(np.searchsorted(cumulative, half))
+    if i + 1 < len(xs) and abs(cumulative[i] - half) <= 1e-9 * cumulative[-1]:
+        centre = float(0.5 * (xs[i] + xs[i + 1]))
+    else:
+        centre = float(xs[i])
+    keep = np.abs(x - centre) <= OUTLIER_SIGMAS * sigma
+    if not keep.any():
+        keep = weights == weights.max()
+    used = tuple(n for n, k in zip(names, keep) if k)
+    mean = float(np.sum(weights[keep] * x[keep]) / np.sum(weights[keep]))
+    fused_sigma = math.sqrt(1.0 / float(np.sum(weights[keep])))
+    if len(x) > 1:
+        chi2 = float(np.sum(weights * (x - mean) ** 2)) / (len(x) - 1)
+        fused_sigma *= math.sqrt(max(1.0, chi2))
+    confidence = 1.0 / (1.0 + (fused_sigma / HALF_CONFIDENCE_SIGMA) ** 2)
+    mu = math.exp(mean)
+    return FusedEstimate(time_s, mu, confidence, band_of(mu), used, own)
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 7, 8, 9, 13, 24])
+def test_both_paths_give_the_array_fusion_bit_for_bit(n: int) -> None:
+    """The shared core, on either path (ties and 8 or more estimators: numpy's sort and sums), is the array code's."""
+    import numpy as np
+
+    rng = np.random.default_rng(100 + n)
+    for trial in range(600):
+        kind = trial % 6
+        mu = np.exp(rng.normal(np.log(0.1), 1.2 if kind == 0 else 0.3, n))
+        sigma = rng.uniform(0.05, 0.8, n)
+        quality = rng.choice([1.0, 0.5, rng.uniform(1e-3, 2.0)], n)
+        if kind == 1:  # half the weight exactly on each side
+            sigma, quality = np.full(n, 0.25), np.ones(n)
+        if kind == 2:  # ties in ln μ: a table's clamped end read by several
+            mu[rng.random(n) < 0.5] = 0.02
+        if kind == 3:  # no one within 3 σ of the median
+            mu, sigma = 0.1 * np.exp(np.arange(n) * 3.0), np.full(n, 0.01)
+        if kind == 4:  # abstentions
+            mu[rng.random(n) < 0.3] = np.nan
+        case = {f"e{i:02d}": Contribution(float(mu[i]), float(quality[i]), float(sigma[i])) for i in range(n)}
+        fast, slow = fuse(1.0, case), _reference_fuse(1.0, case)
+        assert fast.used == slow.used and fast.band == slow.band and fast.per_estimator.keys() == slow.per_estimator.keys()
+        assert _same(fast.mu, slow.mu) and _same(fast.confidence, slow.confidence), (case, fast, slow)
