@@ -132,6 +132,13 @@ def band_periodogram(x: FloatArray, rate_hz: float) -> FloatArray:
     per-call cost of a dozen numpy functions on 200 samples.
     """
     x = np.asarray(x, np.float64)
+    if x.ndim in (1, 2) and 8 <= x.shape[-1] - 1 <= _PAIRWISE_MAX:
+        # The same floats as below in two compiled loops around the FFT (a dozen numpy calls on
+        # 200 samples cost twice the FFT): difference, mean and window; the band's power.
+        window, scale, band, whitening = _periodogram_plan(x.shape[-1] - 1, float(rate_hz))
+        rows = x if x.ndim == 2 else x[None, :]
+        power = _band_power(fft.rfft(_windowed_differences(rows, window), axis=-1), band, scale, whitening, float(rate_hz))
+        return power if x.ndim == 2 else power[0]
     d = np.diff(x)
     if d.shape[-1] < 8:  # too short for a band: scipy's own handling of tiny segments
         if d.ndim > 1:
@@ -144,6 +151,98 @@ def band_periodogram(x: FloatArray, rate_hz: float) -> FloatArray:
     window, scale, band, whitening = _periodogram_plan(d.shape[-1], float(rate_hz))
     spectrum = fft.rfft((d - d.mean(axis=-1, keepdims=True)) * window, axis=-1)[..., band]
     return (spectrum.real**2 + spectrum.imag**2) * scale / whitening * rate_hz / 2
+
+
+#: Longest segment whose mean the compiled periodogram sums as numpy does (one pairwise sum per row;
+#: numpy may split much longer rows into buffers).
+_PAIRWISE_MAX = 4096
+
+
+@numba.njit(cache=True, fastmath=False)
+def _pairwise_sum(a, lo, n):  # pragma: no cover - compiled
+    """numpy's ``pairwise_sum`` of ``a[lo:lo + n]`` (as :func:`.numpy_scalars._pairwise`).
+
+    numpy halves a segment longer than 128 (at a multiple of 8) and adds the halves' sums; the
+    halving runs here on an explicit stack, because numba cannot cache a recursive function.
+    """
+    seg_lo = np.empty(64, np.int64)
+    seg_n = np.empty(64, np.int64)
+    left = np.empty(64)  # per pending split: its left half's sum, once done
+    left_done = np.zeros(64, np.bool_)
+    top = 0
+    seg_lo[0], seg_n[0] = lo, n
+    while True:
+        while seg_n[top] > 128:  # descend to the segment's first leaf
+            half = seg_n[top] // 2
+            half -= half % 8
+            left_done[top] = False
+            seg_lo[top + 1], seg_n[top + 1] = seg_lo[top], half
+            top += 1
+        value = _pairwise_leaf(a, seg_lo[top], seg_n[top])
+        while True:  # climb: a left half waits for its right half, a right half completes its split
+            if top == 0:
+                return value
+            top -= 1
+            if not left_done[top]:
+                left[top], left_done[top] = value, True
+                half = seg_n[top] // 2
+                half -= half % 8
+                seg_lo[top + 1], seg_n[top + 1] = seg_lo[top] + half, seg_n[top] - half
+                top += 1
+                break
+            value = left[top] + value
+
+
+@numba.njit(cache=True, fastmath=False)
+def _pairwise_leaf(a, lo, n):  # pragma: no cover - compiled
+    """numpy's ``pairwise_sum`` of at most 128 values: a plain loop below 8, else eight partial sums."""
+    if n < 8:
+        res = -0.0
+        for i in range(lo, lo + n):
+            res += a[i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    end = lo + n - (n % 8)
+    for i in range(lo + 8, end, 8):
+        r0 += a[i]
+        r1 += a[i + 1]
+        r2 += a[i + 2]
+        r3 += a[i + 3]
+        r4 += a[i + 4]
+        r5 += a[i + 5]
+        r6 += a[i + 6]
+        r7 += a[i + 7]
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    for i in range(end, lo + n):
+        res += a[i]
+    return res
+
+
+@numba.njit(cache=True, fastmath=False)
+def _windowed_differences(x, window):  # pragma: no cover - compiled
+    """``(d - d.mean(axis=-1, keepdims=True)) * window`` with ``d = np.diff(x)``, row by row."""
+    k, n = x.shape[0], x.shape[1] - 1
+    out = np.empty((k, n))
+    d = np.empty(n)
+    for r in range(k):
+        for i in range(n):
+            d[i] = x[r, i + 1] - x[r, i]
+        mean = (0.0 + _pairwise_sum(d, 0, n)) / n  # np.mean: 0.0 + the pairwise sum, over the count
+        for i in range(n):
+            out[r, i] = (d[i] - mean) * window[i]
+    return out
+
+
+@numba.njit(cache=True, fastmath=False)
+def _band_power(spectrum, band, scale, whitening, rate_hz):  # pragma: no cover - compiled
+    """``(|spectrum[:, band]|²) * scale / whitening * rate_hz / 2`` in numpy's order of operations."""
+    out = np.empty((spectrum.shape[0], band.shape[0]))
+    for r in range(spectrum.shape[0]):
+        for b in range(band.shape[0]):
+            z = spectrum[r, band[b]]
+            out[r, b] = (z.real * z.real + z.imag * z.imag) * scale / whitening[b] * rate_hz / 2.0
+    return out
 
 
 @functools.lru_cache(maxsize=32)
@@ -188,6 +287,52 @@ def noise_floors(stack: FloatArray, rate_hz: float) -> list[float]:
         # np.median: the middle value, or the mean of the two middle ones (0.0 + a + b) / 2
         median = row[half] if n_bins % 2 else (0.0 + (row[half - 1] + row[half])) / 2
         out.append(median / bias)
+    return out
+
+
+def window_noise_floors(seconds: list[FloatArray], rate_hz: float) -> list[float]:
+    """:func:`noise_floors` of a window of seconds, each second's band periodograms (channels, bins).
+
+    The same floats as ``noise_floors`` of the stack (channels, seconds, bins) (tested): with two
+    bins or more numpy's mean over the seconds adds them one after another, as the compiled loop
+    does, which also takes each channel's median (no stack of the window built per call).
+    """
+    first = seconds[0]
+    if first.ndim != 2 or first.shape[1] < 2:  # one bin: numpy sums the seconds pairwise
+        return noise_floors(np.array([[second[c] for second in seconds] for c in range(first.shape[0])]), rate_hz)
+    bias = _noise_floor_bias(rate_hz, len(seconds), first.shape[1])
+    return [m if math.isnan(m) else m / bias for m in _window_medians(np.array(seconds)).tolist()]
+
+
+@numba.njit(cache=True, fastmath=False)
+def _window_medians(stack):  # pragma: no cover - compiled
+    """Per channel, the median over bins of the mean over seconds of ``stack`` (seconds, channels, bins).
+
+    NaN where a mean is NaN (as np.median); the means add the seconds in order, then divide.
+    """
+    k, n_channels, n_bins = stack.shape
+    out = np.empty(n_channels)
+    row = np.empty(n_bins)
+    half = n_bins // 2
+    for c in range(n_channels):
+        nan = False
+        for b in range(n_bins):
+            acc = stack[0, c, b]
+            for t in range(1, k):
+                acc += stack[t, c, b]
+            row[b] = acc / k
+            nan = nan or math.isnan(row[b])
+        if nan:
+            out[c] = math.nan
+            continue
+        for i in range(1, n_bins):  # insertion sort: a few dozen bins (np.sort compiles for seconds)
+            v = row[i]
+            j = i - 1
+            while j >= 0 and row[j] > v:
+                row[j + 1] = row[j]
+                j -= 1
+            row[j + 1] = v
+        out[c] = row[half] if n_bins % 2 else (0.0 + (row[half - 1] + row[half])) / 2.0
     return out
 
 
@@ -375,26 +520,62 @@ def discrete_steady_state(model: WheelsetModel, q: FloatArray, r: FloatArray, ra
 
 
 @numba.njit(cache=False, fastmath=False)
-def _recursion(phi, g0, g1, w, x0, w_prev):  # pragma: no cover - compiled
-    n_s, n_w = w.shape
+def _recursion(phi, g0, g1, rows, cols, x0, w_prev):  # pragma: no cover - compiled
+    """``x[k] = Φ x[k-1] + G0 w[k] + G1 w[k-1]`` over a block, with ``w[k, j] = rows[cols[j], k]``.
+
+    Reading ``w`` from the filter bank's output rows saves gathering and transposing them per
+    block.  Every state row adds its terms in the same order (Φ, then G0 and G1 per input); the
+    six states' sums are interleaved (independent chains the CPU overlaps) when there are six.
+    """
+    n_s = rows.shape[1]
     n = phi.shape[0]
+    n_w = cols.shape[0]
     out = np.empty((n_s, n))
     x = x0.copy()
     wp = w_prev.copy()
+    wk = np.empty(n_w)
+    if n == 6:
+        for k in range(n_s):
+            for j in range(n_w):
+                wk[j] = rows[cols[j], k]
+            a0 = a1 = a2 = a3 = a4 = a5 = 0.0
+            for j in range(6):
+                xj = x[j]
+                a0 += phi[0, j] * xj
+                a1 += phi[1, j] * xj
+                a2 += phi[2, j] * xj
+                a3 += phi[3, j] * xj
+                a4 += phi[4, j] * xj
+                a5 += phi[5, j] * xj
+            for j in range(n_w):
+                wj, pj = wk[j], wp[j]
+                a0 += g0[0, j] * wj + g1[0, j] * pj
+                a1 += g0[1, j] * wj + g1[1, j] * pj
+                a2 += g0[2, j] * wj + g1[2, j] * pj
+                a3 += g0[3, j] * wj + g1[3, j] * pj
+                a4 += g0[4, j] * wj + g1[4, j] * pj
+                a5 += g0[5, j] * wj + g1[5, j] * pj
+            x[0], x[1], x[2], x[3], x[4], x[5] = a0, a1, a2, a3, a4, a5
+            out[k, 0], out[k, 1], out[k, 2], out[k, 3], out[k, 4], out[k, 5] = a0, a1, a2, a3, a4, a5
+            for j in range(n_w):
+                wp[j] = wk[j]
+        return out
     xn = np.empty(n)
     for k in range(n_s):
+        for j in range(n_w):
+            wk[j] = rows[cols[j], k]
         for i in range(n):
             acc = 0.0
             for j in range(n):
                 acc += phi[i, j] * x[j]
             for j in range(n_w):
-                acc += g0[i, j] * w[k, j] + g1[i, j] * wp[j]
+                acc += g0[i, j] * wk[j] + g1[i, j] * wp[j]
             xn[i] = acc
         for i in range(n):
             x[i] = xn[i]
             out[k, i] = xn[i]
         for j in range(n_w):
-            wp[j] = w[k, j]
+            wp[j] = wk[j]
     return out
 
 
@@ -416,7 +597,14 @@ def run_filter(filt: DiscreteFilter, w: FloatArray, x0: FloatArray, w_prev: Floa
     ndarray (n, 6)
         State estimates after each sample.
     """
-    return _recursion(filt.phi, filt.g0, filt.g1, np.ascontiguousarray(w, dtype=np.float64), np.asarray(x0, np.float64), np.asarray(w_prev, np.float64))
+    rows = np.ascontiguousarray(np.asarray(w, dtype=np.float64).T)
+    return _recursion(filt.phi, filt.g0, filt.g1, rows, _all_columns(rows.shape[0]),
+                      np.asarray(x0, np.float64), np.asarray(w_prev, np.float64))
+
+
+@functools.lru_cache(maxsize=8)
+def _all_columns(n: int) -> npt.NDArray[np.intp]:
+    return np.arange(n, dtype=np.intp)
 
 
 class GainSchedule:
@@ -454,18 +642,28 @@ def _chain(w_int: BandPassIntegrator, b_int: BandPassIntegrator, filt: DiscreteF
 
     ``channels``: a mapping of the :data:`CHANNELS`, or their rows (4, n) float64 in that order.
     """
+    x, rows = _chain_rows(w_int, b_int, filt, x0, w_prev, channels)
+    return x, dict(zip(_chain_names(w_int.names, b_int.names), rows, strict=True))
+
+
+def _chain_rows(w_int: BandPassIntegrator, b_int: BandPassIntegrator, filt: DiscreteFilter, x0: FloatArray,
+                w_prev: FloatArray, channels) -> tuple[FloatArray, FloatArray]:
+    """:func:`_chain` with the band-passed signals as rows (n_signals, n), named by :func:`_chain_names`."""
     if isinstance(channels, np.ndarray):
         w_rows, b_rows = w_int.filter_block(channels[0:2]), b_int.filter_block(channels[2:4])
     else:
         w_rows = w_int.filter_rows(channels["w1.ay"], channels["w1.wz"])
         b_rows = b_int.filter_rows(channels["b1.ay"], channels["b1.wz"])
-    w_names, b_names = _signal_names("w1", w_int.names), _signal_names("b1", b_int.names)
-    signals = dict(zip(w_names, w_rows, strict=True))
-    signals.update(zip(b_names, b_rows, strict=True))
-    # w = [u; z] per sample: the rows of INPUT_SIGNALS, transposed (one gather, one copy)
     rows = np.concatenate([w_rows, b_rows])
-    w = np.ascontiguousarray(rows[_input_rows(w_names + b_names)].T)
-    return _recursion(filt.phi, filt.g0, filt.g1, w, x0, w_prev), signals
+    # w = [u; z] per sample: the recursion reads the rows of INPUT_SIGNALS in place
+    cols = _input_rows(_chain_names(w_int.names, b_int.names))
+    return _recursion(filt.phi, filt.g0, filt.g1, rows, cols, x0, w_prev), rows
+
+
+@functools.lru_cache(maxsize=8)
+def _chain_names(w_names: tuple[str, ...], b_names: tuple[str, ...]) -> tuple[str, ...]:
+    """Names of :func:`_chain_rows`' rows: the wheelset's outputs, then the bogie's."""
+    return _signal_names("w1", w_names) + _signal_names("b1", b_names)
 
 
 @functools.lru_cache(maxsize=8)
@@ -583,7 +781,8 @@ class ModelBasedEstimator:
         self.schedule = _SCHEDULES[design_key]
         self._num = MovingMeanSquare(self.window_s)
         self._den = MovingMeanSquare(self.window_s)
-        self._hf: dict[str, deque[FloatArray]] = {c: deque(maxlen=self.window_s) for c in CHANNELS}
+        # per second of the window: the band periodograms of the CHANNELS (4, bins), one array
+        self._hf: deque[FloatArray] = deque(maxlen=self.window_s)
         self._designs = _DESIGNS.setdefault(design_key, {})
         self._gains_cache = _NOISE_GAINS.setdefault((*design_key, tuple(band_hz), self.quantity, self.normaliser), {})
         self._speeds: list[float] = []
@@ -604,8 +803,7 @@ class ModelBasedEstimator:
         self._seconds = 0
         self._num.reset()
         self._den.reset()
-        for window in self._hf.values():
-            window.clear()
+        self._hf.clear()
         self._noise_gain: dict[str, tuple[float, float]] = {}
         self._speeds.clear()
         self._curve.clear()
@@ -615,6 +813,10 @@ class ModelBasedEstimator:
         self._rate = rate_hz
         self._w_int = BandPassIntegrator(rate_hz, self.band_hz, derivative=True)
         self._b_int = BandPassIntegrator(rate_hz, self.band_hz, derivative=False)
+        names = _chain_names(self._w_int.names, self._b_int.names)
+        self._names = names
+        self._input_cols = _input_rows(names)
+        self._den_row = names.index(NORMALISERS[self.normaliser][0])
 
     def noise_gains(self, speed_mps: float, rate_hz: float) -> dict[str, tuple[float, float]]:
         """Noise-power gains of each input channel to the numerator and denominator signals.
@@ -651,20 +853,20 @@ class ModelBasedEstimator:
         propagated with :meth:`noise_gains`.
         """
         num = den = 0.0
-        windows = list(self._hf.values())
+        seconds = list(self._hf)
         rate = self._rate or 1.0
         floors: list[float] | None = None
-        sizes = {w.size for window in windows for w in window}
-        if windows[0] and len(sizes) == 1 and len({len(window) for window in windows}) == 1:
-            # the usual case, every channel's window full of equal blocks: all four floors at once
-            floors = noise_floors(np.array([list(window) for window in windows]), rate)
-        for index, (channel, window) in enumerate(self._hf.items()):
+        if seconds and all(second.shape == seconds[0].shape for second in seconds):
+            # the usual case, every second's periodograms of the same length: all four floors at once
+            floors = window_noise_floors(seconds, rate)
+        for index, channel in enumerate(CHANNELS):
             if floors is not None:
                 sigma2 = floors[index]
             else:
+                window = [second[index] for second in seconds]
                 lengths = {w.size for w in window}
                 # per-sample variance of the white noise (blocks of unequal length: their mean instead)
-                sigma2 = (noise_floor(list(window), rate) if len(lengths) == 1
+                sigma2 = (noise_floor(window, rate) if len(lengths) == 1
                           else float(np.mean([noise_floor(w, rate) for w in window]))) if window else 0.0
             g_num, g_den = self._noise_gain.get(channel, (0.0, 0.0))
             num += sigma2 * g_num
@@ -682,6 +884,11 @@ class ModelBasedEstimator:
         signals : dict
             The band-passed wheelset signals ``"w1.*"`` and bogie inputs ``"b1.*"``.
         """
+        x, rows = self._states(block)
+        return x, dict(zip(self._names, rows, strict=True))
+
+    def _states(self, block: SampleBlock) -> tuple[FloatArray, FloatArray]:
+        """:meth:`estimate_states` with the signals as rows (n_signals, n) in the order of ``self._names``."""
         if self._rate != block.rate_hz or self._w_int is None or self._b_int is None:
             self._start(block.rate_hz)
         assert self._w_int is not None and self._b_int is not None
@@ -697,10 +904,10 @@ class ModelBasedEstimator:
             self._noise_gain = {}
         # the four channels as rows of one array: the filters and the noise monitor read them
         self._inputs = np.array([block.channels[c] for c in CHANNELS], dtype=np.float64)
-        x, signals = _chain(self._w_int, self._b_int, self._filter, self._x, self._w_prev, self._inputs)
+        x, rows = _chain_rows(self._w_int, self._b_int, self._filter, self._x, self._w_prev, self._inputs)
         self._x = x[-1].copy()
-        self._w_prev = np.array([signals[name][-1] for name in INPUT_SIGNALS])
-        return x, signals
+        self._w_prev = rows[self._input_cols, -1]
+        return x, rows
 
     def _pair(self, x: FloatArray, signals: dict[str, FloatArray]) -> tuple[FloatArray, FloatArray]:
         """Numerator (estimated M or F) and denominator (the normalising measured signal) per sample."""
@@ -726,16 +933,13 @@ class ModelBasedEstimator:
             self.reset()
             self._next_t0 = t_end
             return [abstain(centre, "speed", speed_mps=block.speed_mps)]
-        x, signals = self.estimate_states(block)
+        x, rows = self._states(block)
         self._seconds += 1
         if self._seconds <= self.settle_s:
             return [abstain(centre, "window", speed_mps=block.speed_mps)]
-        num, den = self._pair(x, signals)
-        self._num.push(num)
-        self._den.push(den)
-        rows = band_periodogram(self._inputs, block.rate_hz)
-        for row, window in zip(rows, self._hf.values(), strict=True):
-            window.append(row)
+        self._num.push(x[:, 5] if self.quantity == "moment" else x[:, 4])  # as _pair, without the dict
+        self._den.push(rows[self._den_row])
+        self._hf.append(band_periodogram(self._inputs, block.rate_hz))
         if not self._noise_gain:
             key = (block.rate_hz, self._filter_speed)
             if key not in self._gains_cache:

@@ -285,57 +285,68 @@ def _bank_kernel(z: np.ndarray, u: np.ndarray, phi: np.ndarray, gamma: np.ndarra
 
 
 @numba.njit(cache=True)
-def _bank_quad_kernel(z: np.ndarray, u: np.ndarray, phi: np.ndarray, gamma: np.ndarray, gain: np.ndarray,
-                      s_inv: np.ndarray, x: np.ndarray, quad: np.ndarray) -> None:  # pragma: no cover - jitted
+def _bank_quad_kernel(y_w: np.ndarray, v_w: np.ndarray, psi_w: np.ndarray, y_bp: np.ndarray, v_bp: np.ndarray,
+                      phi: np.ndarray, gamma: np.ndarray, gain: np.ndarray, s_inv: np.ndarray, x: np.ndarray,
+                      quad: np.ndarray) -> None:  # pragma: no cover - jitted
     """:func:`_bank_kernel` for 3 states and 3 inputs, without the per-sample terms: ``x`` and ``quad`` only.
 
+    ``z = [y_w, v_w]`` and ``u = [psi_w, y_bp, v_bp]`` come as the observer's signals (n,), so
+    that no (n, 2) and (n, 3) copies are stacked per block.
+
     The same operations in the same order for every hypothesis and sample (the floats are
-    identical, tested); the hypotheses are independent, so each runs over the whole block in
-    turn with its matrices and state in registers instead of being reloaded every sample.
+    identical, tested).  The hypotheses are independent, so each sample updates all of them in
+    one loop over hypotheses (coefficients ``c[j, h]`` and states copied in once per block): the
+    CPU overlaps their chains of dependent additions, where one hypothesis over the whole block
+    after another left it waiting on a single chain (1.5× faster on 12 hypotheses).
     """
-    n = z.shape[0]
-    for h in range(phi.shape[0]):
-        p00, p01, p02 = phi[h, 0, 0], phi[h, 0, 1], phi[h, 0, 2]
-        p10, p11, p12 = phi[h, 1, 0], phi[h, 1, 1], phi[h, 1, 2]
-        p20, p21, p22 = phi[h, 2, 0], phi[h, 2, 1], phi[h, 2, 2]
-        c00, c01, c02 = gamma[h, 0, 0], gamma[h, 0, 1], gamma[h, 0, 2]
-        c10, c11, c12 = gamma[h, 1, 0], gamma[h, 1, 1], gamma[h, 1, 2]
-        c20, c21, c22 = gamma[h, 2, 0], gamma[h, 2, 1], gamma[h, 2, 2]
-        k00, k01, k10, k11, k20, k21 = gain[h, 0, 0], gain[h, 0, 1], gain[h, 1, 0], gain[h, 1, 1], gain[h, 2, 0], gain[h, 2, 1]
-        s00, s01, s10, s11 = s_inv[h, 0, 0], s_inv[h, 0, 1], s_inv[h, 1, 0], s_inv[h, 1, 1]
-        x0, x1, x2 = x[h, 0], x[h, 1], x[h, 2]
-        q = quad[h]
-        for k in range(n):
-            u0, u1, u2 = u[k, 0], u[k, 1], u[k, 2]
+    n = y_w.shape[0]
+    nh = phi.shape[0]
+    c = np.empty((28, nh))
+    for h in range(nh):
+        for i in range(3):
+            for j in range(3):
+                c[3 * i + j, h] = phi[h, i, j]
+                c[9 + 3 * i + j, h] = gamma[h, i, j]
+            c[18 + 2 * i, h] = gain[h, i, 0]
+            c[19 + 2 * i, h] = gain[h, i, 1]
+        c[24, h], c[25, h], c[26, h], c[27, h] = s_inv[h, 0, 0], s_inv[h, 0, 1], s_inv[h, 1, 0], s_inv[h, 1, 1]
+    s0, s1, s2, sq = np.empty(nh), np.empty(nh), np.empty(nh), np.empty(nh)
+    for h in range(nh):
+        s0[h], s1[h], s2[h], sq[h] = x[h, 0], x[h, 1], x[h, 2], quad[h]
+    for k in range(n):
+        u0, u1, u2 = psi_w[k], y_bp[k], v_bp[k]
+        w0, w1 = y_w[k], v_w[k]
+        for h in range(nh):
+            x0, x1, x2 = s0[h], s1[h], s2[h]
             a0 = 0.0
-            a0 += p00 * x0
-            a0 += p01 * x1
-            a0 += p02 * x2
-            a0 += c00 * u0
-            a0 += c01 * u1
-            a0 += c02 * u2
+            a0 += c[0, h] * x0
+            a0 += c[1, h] * x1
+            a0 += c[2, h] * x2
+            a0 += c[9, h] * u0
+            a0 += c[10, h] * u1
+            a0 += c[11, h] * u2
             a1 = 0.0
-            a1 += p10 * x0
-            a1 += p11 * x1
-            a1 += p12 * x2
-            a1 += c10 * u0
-            a1 += c11 * u1
-            a1 += c12 * u2
+            a1 += c[3, h] * x0
+            a1 += c[4, h] * x1
+            a1 += c[5, h] * x2
+            a1 += c[12, h] * u0
+            a1 += c[13, h] * u1
+            a1 += c[14, h] * u2
             a2 = 0.0
-            a2 += p20 * x0
-            a2 += p21 * x1
-            a2 += p22 * x2
-            a2 += c20 * u0
-            a2 += c21 * u1
-            a2 += c22 * u2
-            n0 = z[k, 0] - a0
-            n1 = z[k, 1] - a1
-            x0 = a0 + k00 * n0 + k01 * n1
-            x1 = a1 + k10 * n0 + k11 * n1
-            x2 = a2 + k20 * n0 + k21 * n1
-            q += n0 * (s00 * n0 + s01 * n1) + n1 * (s10 * n0 + s11 * n1)
-        x[h, 0], x[h, 1], x[h, 2] = x0, x1, x2
-        quad[h] = q
+            a2 += c[6, h] * x0
+            a2 += c[7, h] * x1
+            a2 += c[8, h] * x2
+            a2 += c[15, h] * u0
+            a2 += c[16, h] * u1
+            a2 += c[17, h] * u2
+            n0 = w0 - a0
+            n1 = w1 - a1
+            s0[h] = a0 + c[18, h] * n0 + c[19, h] * n1
+            s1[h] = a1 + c[20, h] * n0 + c[21, h] * n1
+            s2[h] = a2 + c[22, h] * n0 + c[23, h] * n1
+            sq[h] += n0 * (c[24, h] * n0 + c[25, h] * n1) + n1 * (c[26, h] * n0 + c[27, h] * n1)
+    for h in range(nh):
+        x[h, 0], x[h, 1], x[h, 2], quad[h] = s0[h], s1[h], s2[h], sq[h]
 
 
 def run_bank(bank: FilterBank, z: FloatArray, u: FloatArray, x: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -410,9 +421,20 @@ def tempered_probabilities(quad: FloatArray, n_samples: int, logdet_sum: FloatAr
     d = 2.0
     ll = -(n_samples * d / 2.0) * np.log(np.maximum(quad, 1e-300) / (n_samples * d)) - 0.5 * logdet_sum
     ll *= n_effective / n_samples
-    ll -= ll.max()
+    ll -= np.maximum.reduce(ll)  # ll.max() and w.sum() without their Python wrappers (12 values)
     w = np.exp(ll)
-    return w / w.sum()
+    return w / np.add.reduce(w)
+
+
+def _window_sum(terms: tuple[FloatArray, ...]) -> FloatArray:
+    """``np.sum(terms, axis=0)`` of a few equal arrays of two elements or more, without stacking them.
+
+    numpy adds them one after another from 0.0 (the reduction runs along the other axis), as here.
+    """
+    total = 0.0 + terms[0]
+    for term in terms[1:]:
+        total += term
+    return total
 
 
 #: Filter banks per (vehicle, hypotheses), then per (speed step, rate, σ_y, σ_v): per process.
@@ -456,7 +478,8 @@ class MultipleModelEstimator:
         # shared by every instance of the class, so a new vehicle does not solve them again.
         self._banks = _BANKS.setdefault((repr(vehicle), tuple(self.slope_factors.tolist())), {})
         self._x = np.zeros((self.slope_factors.size, N_STATES))
-        self._sums: deque[tuple[FloatArray, int, FloatArray, float, float, float, float]] = deque(maxlen=WINDOW_S)
+        # per second: [Σ νᵀS⁻¹ν; N ln det S] per hypothesis (2, h), N, Σ ξ², Σ F², distance, duration, Σ (ẏ/V)², Σ ψ²
+        self._sums: deque[tuple[FloatArray, int, float, float, float, float, float, float]] = deque(maxlen=WINDOW_S)
         self._warm = 0
         self._rate: float | None = None
         self._nominal = int(np.argmin(np.abs(np.log(self.slope_factors / NOMINAL_SLOPE))))
@@ -494,35 +517,38 @@ class MultipleModelEstimator:
         self._rate = block.rate_hz
         sig = self.observer.process(block)
         bank = self.bank(block.speed_mps, block.rate_hz)
-        z = np.column_stack([sig.y_w, sig.v_w])
-        u = np.column_stack([sig.psi_w, sig.y_bp, sig.v_bp])
-        quad = np.zeros(bank.phi.shape[0])  # run_bank without the per-sample log-likelihoods (unused here)
+        nh, n_block = bank.phi.shape[0], sig.force.size
+        terms = np.zeros((2, nh))  # run_bank without the per-sample log-likelihoods (unused here)
+        quad = terms[0]
         if bank.phi.shape[1:] == (3, 3) and bank.gamma.shape[2] == 3:
-            _bank_quad_kernel(z, u, bank.phi, bank.gamma, bank.gain, bank.s_inv, self._x, quad)
+            _bank_quad_kernel(sig.y_w, sig.v_w, sig.psi_w, sig.y_bp, sig.v_bp, bank.phi, bank.gamma, bank.gain,
+                              bank.s_inv, self._x, quad)
         else:
-            _bank_kernel(z, u, bank.phi, bank.gamma, bank.gain, bank.s_inv, self._x, quad, np.empty((z.shape[0], quad.size)))
+            z = np.column_stack([sig.y_w, sig.v_w])
+            u = np.column_stack([sig.psi_w, sig.y_bp, sig.v_bp])
+            _bank_kernel(z, u, bank.phi, bank.gamma, bank.gain, bank.s_inv, self._x, quad, np.empty((n_block, nh)))
         self._warm += 1
         if self._warm <= WARMUP_S:
             return [abstain(t_mid, "window", speed_mps=block.speed_mps)]
         kin = sig.v_w / block.speed_mps
-        self._sums.append((quad, sig.force.size, bank.logdet_s * sig.force.size, float(sig.creepage @ sig.creepage),
-                           float(sig.force @ sig.force), block.speed_mps * block.duration_s, block.duration_s,
-                           float(kin @ kin), float(sig.psi_w @ sig.psi_w)))
+        np.multiply(bank.logdet_s, n_block, out=terms[1])
+        self._sums.append((terms, n_block, float(sig.creepage @ sig.creepage), float(sig.force @ sig.force),
+                           block.speed_mps * block.duration_s, block.duration_s, float(kin @ kin),
+                           float(sig.psi_w @ sig.psi_w)))
         t_end = block.t0_s + block.duration_s
         columns = list(zip(*self._sums))  # each window sum adds the seconds in order, as sum() over them did
-        duration = sum(columns[6])
+        duration = sum(columns[5])
         t_centre = t_end - 0.5 * duration
-        speed = sum(columns[5]) / duration
+        speed = sum(columns[4]) / duration
         if len(self._sums) < WINDOW_S:
             return [abstain(t_centre, "window", speed_mps=speed)]
         if curve_radius(block) < MIN_RADIUS_M:
             return [abstain(t_centre, "curve", speed_mps=speed)]
         n = sum(columns[1])
-        quad_w = np.sum(columns[0], axis=0)
-        logdet_w = np.sum(columns[2], axis=0)
-        ms_f = sum(columns[4]) / n
-        ms_kin = sum(columns[7]) / n
-        ms_psi = sum(columns[8]) / n
+        quad_w, logdet_w = _window_sum(columns[0])
+        ms_f = sum(columns[3]) / n
+        ms_kin = sum(columns[6]) / n
+        ms_psi = sum(columns[7]) / n
         floor_f, _ = self.observer.noise_floor(speed)
         floor_kin, floor_psi = self.observer.kinematic_floors(speed)
         # gate on the excitation of the wheelset's motion, not on the creepage: a tiny creepage with
@@ -536,7 +562,7 @@ class MultipleModelEstimator:
         self.innovation_ratio = float(math.sqrt(quad_w[self._nominal] / (2.0 * n)))
         stat = float(math.exp(np.dot(p, self._log_slopes)))
         positive = p[p > 0]
-        entropy = -float(np.sum(positive * np.log(positive)))
+        entropy = -float(np.add.reduce(positive * np.log(positive)))  # np.sum without its wrapper
         concentration = 1.0 - entropy / math.log(p.size)
         quality = (0.5 + 0.5 * concentration) * q_kin * q_psi * (0.5 + 0.5 * snr_quality(ms_f, floor_f))
         return [_calibrated(t_centre, stat, quality, speed, self.table)]

@@ -144,6 +144,9 @@ def _sos_bank_kernel(sos, inputs, source, zi, out):  # pragma: no cover - compil
     n = inputs.shape[1]
     for f in range(n_filters):
         c = source[f]
+        if n_sections == 3:  # the estimators' filters: all three sections in one pass
+            _three_sections(sos[f], inputs[c], zi[f], out[f])
+            continue
         for s in range(n_sections):
             b0, b1, b2 = sos[f, s, 0], sos[f, s, 1], sos[f, s, 2]
             a1, a2 = sos[f, s, 4], sos[f, s, 5]
@@ -155,6 +158,33 @@ def _sos_bank_kernel(sos, inputs, source, zi, out):  # pragma: no cover - compil
                 z1 = b2 * x - a2 * y
                 out[f, k] = y
             zi[f, s, 0], zi[f, s, 1] = z0, z1
+
+
+@numba.njit(cache=False, fastmath=False, inline="always")
+def _three_sections(sos, x, zi, y):  # pragma: no cover - compiled
+    """:func:`_sos_bank_kernel`'s cascade of three sections, sample by sample, states in registers.
+
+    Section ``s`` at sample ``k`` needs section ``s - 1`` at ``k`` only, not its own earlier
+    output, so the three recursions overlap in the CPU instead of running one after another; each
+    section's operations are those of the section loop, in the same order (the same floats).
+    """
+    b00, b01, b02, a01, a02 = sos[0, 0], sos[0, 1], sos[0, 2], sos[0, 4], sos[0, 5]
+    b10, b11, b12, a11, a12 = sos[1, 0], sos[1, 1], sos[1, 2], sos[1, 4], sos[1, 5]
+    b20, b21, b22, a21, a22 = sos[2, 0], sos[2, 1], sos[2, 2], sos[2, 4], sos[2, 5]
+    z00, z01, z10, z11, z20, z21 = zi[0, 0], zi[0, 1], zi[1, 0], zi[1, 1], zi[2, 0], zi[2, 1]
+    for k in range(x.shape[0]):
+        x0 = x[k]
+        y0 = b00 * x0 + z00
+        z00 = b01 * x0 - a01 * y0 + z01
+        z01 = b02 * x0 - a02 * y0
+        y1 = b10 * y0 + z10
+        z10 = b11 * y0 - a11 * y1 + z11
+        z11 = b12 * y0 - a12 * y1
+        y2 = b20 * y1 + z20
+        z20 = b21 * y1 - a21 * y2 + z21
+        z21 = b22 * y1 - a22 * y2
+        y[k] = y2
+    zi[0, 0], zi[0, 1], zi[1, 0], zi[1, 1], zi[2, 0], zi[2, 1] = z00, z01, z10, z11, z20, z21
 
 
 class SosBank:

@@ -244,3 +244,87 @@ def test_a_calibration_row_is_bit_identical_to_interpolating_each_column() -> No
     for x in [*rng.uniform(5.0, 70.0, 500), *speeds, 0.0, 1e9, float("nan")]:
         expected = np.exp(np.array([np.interp(x, speeds, logs[:, j]) for j in range(mu.size)]))
         np.testing.assert_array_equal(table.row(x), expected)
+
+
+def _numpy_band_periodogram(x: np.ndarray, rate_hz: float) -> np.ndarray:
+    """The numpy expression the compiled periodogram replaces (segments of 8 samples or more)."""
+    from scipy import fft
+
+    d = np.diff(x)
+    window, scale, band, whitening = model_based._periodogram_plan(d.shape[-1], float(rate_hz))
+    spectrum = fft.rfft((d - d.mean(axis=-1, keepdims=True)) * window, axis=-1)[..., band]
+    return (spectrum.real**2 + spectrum.imag**2) * scale / whitening * rate_hz / 2
+
+
+@pytest.mark.parametrize("n", [200, 201, 57, 9, 137, 1000])
+def test_compiled_band_periodogram_is_bit_identical_to_numpy(n: int) -> None:
+    """Difference, pairwise mean, window and band power in numba: numpy's floats exactly."""
+    rng = np.random.default_rng(n + 1)
+    for _ in range(50):
+        x = np.cumsum(rng.normal(size=(4, n)), axis=1) * 10.0 ** rng.uniform(-6, 3, (4, 1)) + rng.normal(size=(4, n))
+        rate = float(rng.choice([100.0, 200.0, 256.0]))
+        np.testing.assert_array_equal(model_based.band_periodogram(x, rate), _numpy_band_periodogram(x, rate))
+        np.testing.assert_array_equal(model_based.band_periodogram(x[2], rate), _numpy_band_periodogram(x[2], rate))
+
+
+def test_window_noise_floors_are_the_noise_floors_of_the_stacked_window() -> None:
+    rng = np.random.default_rng(3)
+    for seconds, bins in ((5, 16), (5, 17), (3, 2), (1, 16), (9, 16), (5, 1)):
+        for _ in range(100):
+            stack = rng.exponential(size=(4, seconds, bins)) * 10.0 ** rng.uniform(-8, 0, (4, 1, 1))
+            if rng.random() < 0.1:
+                stack[rng.integers(4), rng.integers(seconds), rng.integers(bins)] = math.nan
+            window = [np.ascontiguousarray(stack[:, t]) for t in range(seconds)]  # what the estimator keeps
+            floors = model_based.window_noise_floors(window, 200.0)
+            expected = model_based.noise_floors(stack, 200.0)
+            assert all(f == e or (math.isnan(f) and math.isnan(e)) for f, e in zip(floors, expected, strict=True))
+
+
+def _plain_recursion(filt: model_based.DiscreteFilter, w: np.ndarray, x0: np.ndarray, w_prev: np.ndarray) -> np.ndarray:
+    """The fixed-gain recursion in plain Python floats, one state row after another (the original order)."""
+    phi, g0, g1 = filt.phi.tolist(), filt.g0.tolist(), filt.g1.tolist()
+    x, wp, out = list(x0), list(w_prev), []
+    for row in w.tolist():
+        xn = []
+        for i in range(len(x)):
+            acc = 0.0
+            for j in range(len(x)):
+                acc += phi[i][j] * x[j]
+            for j in range(len(row)):
+                acc += g0[i][j] * row[j] + g1[i][j] * wp[j]
+            xn.append(acc)
+        x, wp = xn, row
+        out.append(xn)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("gain", ["care", "dare"])
+def test_compiled_recursion_is_bit_identical_to_the_plain_loop(gain: str) -> None:
+    """run_filter interleaves the six state rows (and reads w from rows): the same floats."""
+    rng = np.random.default_rng(4)
+    filt = ModelBasedEstimator(VEHICLE_CLASSES["mbv1"], None, gain=gain).schedule.filter_at(37.0, 200.0)
+    x0, w_prev = rng.normal(size=6) * 1e-3, rng.normal(size=10) * 1e-3
+    for n in (200, 1, 57):
+        w = rng.normal(size=(n, 10)) * 10.0 ** rng.uniform(-5, 0, 10)
+        np.testing.assert_array_equal(model_based.run_filter(filt, w, x0, w_prev), _plain_recursion(filt, w, x0, w_prev))
+    # another number of states takes the general loop
+    small = model_based.DiscreteFilter(rng.normal(size=(3, 3)) * 0.3, rng.normal(size=(3, 4)), rng.normal(size=(3, 4)))
+    w = rng.normal(size=(50, 4))
+    expected = _plain_recursion(small, w, np.ones(3), np.zeros(4))
+    np.testing.assert_array_equal(model_based.run_filter(small, w, np.ones(3), np.zeros(4)), expected)
+
+
+@pytest.mark.parametrize("order", [1, 3, 4])
+def test_sos_bank_of_several_sections_is_bit_identical_to_sosfilt(order: int) -> None:
+    """Three sections run in one pass over the samples; other counts section after section."""
+    rng = np.random.default_rng(order)
+    sos = [signal.butter(2 * order, 0.1 + 0.05 * k, output="sos") for k in range(3)]
+    bank = SosBank(sos, [0, 1, 1])
+    x = rng.normal(size=(2, 300)) + 0.5
+    zi = [signal.sosfilt_zi(s) * x[c, 0] for s, c in zip(sos, [0, 1, 1], strict=True)]
+    for start, stop in ((0, 200), (200, 201), (201, 300)):
+        y = bank(np.ascontiguousarray(x[:, start:stop]))
+        for f, (s, c) in enumerate(zip(sos, [0, 1, 1], strict=True)):
+            expected, zi[f] = signal.sosfilt(s, x[c, start:stop], zi=zi[f])
+            np.testing.assert_array_equal(y[f], expected)
+

@@ -197,18 +197,20 @@ def test_hypotheses_span_the_kalker_range() -> None:
 
 
 def test_the_window_kernel_gives_the_full_kernels_states_and_sums_bit_for_bit() -> None:
-    """push() runs every hypothesis over the block in turn (no per-sample terms): the same floats."""
+    """push() updates every hypothesis per sample in one loop over them (no per-sample terms): the same floats."""
     from estimator.estimation.multiple_model import _bank_kernel, _bank_quad_kernel, build_bank
 
     rng = np.random.default_rng(8)
-    for vehicle_class, speed in (("mbv1", 25.0), ("mk3-bt10", 55.5)):
-        bank = build_bank(get_vehicle(vehicle_class), speed, 200.0)
+    for vehicle_class, speed, hypotheses in (("mbv1", 25.0, SLOPE_FACTORS), ("mk3-bt10", 55.5, SLOPE_FACTORS),
+                                             ("mbv1", 40.0, SLOPE_FACTORS[::3])):
+        bank = build_bank(get_vehicle(vehicle_class), speed, 200.0, hypotheses)
         x_full = rng.normal(size=(bank.phi.shape[0], 3)) * 1e-4
         x_window = x_full.copy()
         for n in (200, 1, 0, 137):
             z, u = rng.normal(size=(n, 2)) * 1e-3, rng.normal(size=(n, 3)) * 1e-3
             quad_full, quad_window = np.zeros(bank.phi.shape[0]), np.zeros(bank.phi.shape[0])
             _bank_kernel(z, u, bank.phi, bank.gamma, bank.gain, bank.s_inv, x_full, quad_full, np.empty((n, quad_full.size)))
-            _bank_quad_kernel(z, u, bank.phi, bank.gamma, bank.gain, bank.s_inv, x_window, quad_window)
+            _bank_quad_kernel(z[:, 0], z[:, 1], u[:, 0], u[:, 1], u[:, 2], bank.phi, bank.gamma, bank.gain, bank.s_inv,
+                              x_window, quad_window)
             np.testing.assert_array_equal(x_window, x_full)
             np.testing.assert_array_equal(quad_window, quad_full)
