@@ -49,9 +49,10 @@ Units are those of the channels: m/s² for ``ay``, ``ax``, ``az``; rad/s for ``w
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 import numpy.typing as npt
 
@@ -191,39 +192,103 @@ def frame_statistics(samples: npt.ArrayLike, full_scale: npt.ArrayLike | None = 
     if x.ndim != 2 or x.shape[1] == 0:
         raise ValueError("samples must be (n_channels, n_samples) with n_samples >= 1")
     n = x.shape[1]
-    # float32 frames stay float32 (no copy); the sums accumulate in float64
-    mean = x.mean(axis=1, dtype=np.float64)
+    # float32 frames stay float32 (no copy); the sums accumulate in float64. The ufuncs' own
+    # reductions: what x.mean / x.max / np.count_nonzero(axis=...) compute, without their wrappers
+    mean = np.add.reduce(x, axis=1, dtype=np.float64) / n
     # x.std(axis=1, dtype=np.float64) as numpy computes it (deviations from this same mean, squared,
     # summed, divided by n, square root), without computing the mean a second time
     deviation = x - mean[:, None]
     np.multiply(deviation, deviation, out=deviation)
     std = np.sqrt(np.add.reduce(deviation, axis=1) / n)
-    hi, lo = x.max(axis=1), x.min(axis=1)
-    tol = 1e-6 * np.maximum(np.abs(hi), np.abs(lo)) + 1e-12
-    at_hi = np.count_nonzero(x >= (hi - tol)[:, None], axis=1)
-    at_lo = np.count_nonzero(x <= (lo + tol)[:, None], axis=1)
-    extreme = np.maximum(at_hi, at_lo)
-    longest = np.ones(x.shape[0], dtype=np.int64)
-    if n > 1:
-        same = x[:, 1:] == x[:, :-1]
-        rows = np.flatnonzero(same.any(axis=1))  # a healthy channel never repeats: usually none
-        if rows.size:
-            # repeats on the second's extremes are clipping (saturated), not a frozen value
-            xr = x[rows, 1:]
-            edge = (xr >= (hi[rows] - tol[rows])[:, None]) | (xr <= (lo[rows] + tol[rows])[:, None])
-            same = same[rows] & ~edge
-            index = np.arange(n - 1)
-            # index of the last change at or before each position: a run of repeats ends there
-            last_change = np.maximum.accumulate(np.where(same, -1, index), axis=1)
-            longest[rows] = np.where(same, index - last_change, 0).max(axis=1) + 1
-    rail = np.zeros(x.shape[0])
+    hi, lo = np.maximum.reduce(x, axis=1), np.minimum.reduce(x, axis=1)
+    tol = 1e-6 * np.maximum(np.abs(hi), np.abs(lo)) + 1e-12  # in the samples' own precision
+    upper, lower = hi - tol, lo + tol  # samples at or beyond these sit on the second's extremes
+    limit = None
     if full_scale is not None:
         fs = np.asarray(full_scale, dtype=np.float64)
         known = np.isfinite(fs) & (fs > 0)
         if known.any():
             limit = np.where(known, fs * (1.0 - 1e-6), np.inf)
-            rail = (np.abs(x) >= limit[:, None]).sum(axis=1) / n
+    if x.dtype in _KERNEL_DTYPES:
+        extreme, longest, on_rail = _row_counts_compiled(x, upper, lower, limit)
+    else:
+        extreme, longest, on_rail = _row_counts(x, upper, lower, limit)
+    rail = on_rail / n if limit is not None else np.zeros(x.shape[0])
     return FrameStatistics(mean, std, longest, extreme / n, extreme.astype(np.int64), rail, n)
+
+
+#: Sample types the compiled counts take (native byte order); others go through numpy.
+_KERNEL_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
+
+
+def _row_counts(x: FloatArray, upper: FloatArray, lower: FloatArray, limit: FloatArray | None) -> tuple[npt.NDArray[np.int64], ...]:
+    """Per row: samples on the second's extremes (the larger of the two counts), the longest run
+    of identical consecutive samples away from them, and the samples on the rail (0 without
+    ``limit``), with numpy; :func:`_row_counts_kernel` computes the same in one pass."""
+    n = x.shape[1]
+    at_hi = np.add.reduce(x >= upper[:, None], axis=1, dtype=np.intp)
+    at_lo = np.add.reduce(x <= lower[:, None], axis=1, dtype=np.intp)
+    extreme = np.maximum(at_hi, at_lo)
+    longest = np.ones(x.shape[0], dtype=np.int64)
+    if n > 1:
+        same = x[:, 1:] == x[:, :-1]
+        rows = np.nonzero(np.logical_or.reduce(same, axis=1))[0]  # a healthy channel never repeats: usually none
+        if rows.size:
+            # repeats on the second's extremes are clipping (saturated), not a frozen value
+            xr = x[rows, 1:]
+            edge = (xr >= upper[rows][:, None]) | (xr <= lower[rows][:, None])
+            same = same[rows] & ~edge
+            index = np.arange(n - 1)
+            # index of the last change at or before each position: a run of repeats ends there
+            last_change = np.maximum.accumulate(np.where(same, -1, index), axis=1)
+            longest[rows] = np.where(same, index - last_change, 0).max(axis=1) + 1
+    on_rail = np.zeros(x.shape[0], dtype=np.int64)
+    if limit is not None:
+        on_rail = np.add.reduce(np.abs(x) >= limit[:, None], axis=1, dtype=np.int64)
+    return extreme, longest, on_rail
+
+
+def _row_counts_compiled(x: FloatArray, upper: FloatArray, lower: FloatArray, limit: FloatArray | None) -> tuple[npt.NDArray[np.int64], ...]:
+    """:func:`_row_counts` in one compiled pass over the samples (a dozen numpy calls fewer per frame)."""
+    rows = x.shape[0]
+    extreme, longest, on_rail = np.empty(rows, dtype=np.int64), np.empty(rows, dtype=np.int64), np.empty(rows, dtype=np.int64)
+    _row_counts_kernel(x, upper, lower, np.full(rows, np.inf) if limit is None else limit, extreme, longest, on_rail)
+    if limit is None:
+        on_rail[:] = 0  # no rail known (the infinite one stood in for it: infinite samples reach it)
+    return extreme, longest, on_rail
+
+
+@numba.njit(cache=True, fastmath=False)
+def _row_counts_kernel(x, upper, lower, limit, extreme, longest, on_rail):  # pragma: no cover - compiled
+    """Fill ``extreme``, ``longest`` and ``on_rail`` per row of ``x``, as :func:`_row_counts` does.
+
+    The comparisons are those of numpy on the same types (the samples' own precision against
+    ``upper``/``lower``; ``|x|`` against the float64 ``limit``), so the counts are the same.
+    """
+    for i in range(x.shape[0]):
+        hi, lo, rail_at = upper[i], lower[i], limit[i]
+        at_hi, at_lo, rail, run, best = 0, 0, 0, 0, 0
+        for j in range(x.shape[1]):
+            v = x[i, j]
+            edge = False
+            if v >= hi:
+                at_hi += 1
+                edge = True
+            if v <= lo:
+                at_lo += 1
+                edge = True
+            if abs(v) >= rail_at:
+                rail += 1
+            # a repeat of the previous sample, unless on an extreme (clipping: saturated, not frozen)
+            if j > 0 and v == x[i, j - 1] and not edge:
+                run += 1
+                if run > best:
+                    best = run
+            else:
+                run = 0
+        extreme[i] = max(at_hi, at_lo)
+        longest[i] = best + 1
+        on_rail[i] = rail
 
 
 def quantity_of(channel: str) -> str:
@@ -279,6 +344,8 @@ class _Layout:
     zero_level: FloatArray
     drift_candidates: npt.NDArray[np.bool_]  # yaw rates with fewer than 3 siblings
     groups: tuple[npt.NDArray[np.intp], ...]  # positions of each quantity with 3 or more channels
+    nan: FloatArray  # read-only NaN per channel: copied, cheaper than np.full every frame
+    zero: FloatArray  # read-only zero per channel
 
     @staticmethod
     def of(channels: tuple[str, ...], thresholds: HealthThresholds) -> _Layout:
@@ -297,23 +364,52 @@ class _Layout:
             np.array([lim.zero_level if lim else 0.0 for lim in limits]),
             np.array([q == "wz" and quantities.count(q) < 3 and lim is not None for q, lim in zip(quantities, limits)]),
             groups,
+            _read_only(np.full(len(channels), math.nan)),
+            _read_only(np.zeros(len(channels))),
         )
+
+
+def _read_only(values: np.ndarray) -> np.ndarray:
+    values.flags.writeable = False
+    return values
 
 
 def _fault_codes(layout: _Layout, stats: FrameStatistics, rate_hz: float, th: HealthThresholds, quiet: FloatArray) -> npt.NDArray[np.int8]:
     """Vectorised per-second detectors (dead, stuck, saturated) → codes per channel."""
     min_run = max(5, int(math.ceil(th.stuck_run_s * rate_hz)))
     min_extreme = max(3, int(math.ceil(th.saturated_share * stats.n_samples)))
-    flat = stats.std < layout.dead_std
-    with np.errstate(invalid="ignore"):
-        is_quiet = np.isfinite(quiet) & (stats.std < th.quiet_ratio * quiet) & ~flat
-    dead = (flat & (np.abs(stats.mean) <= layout.zero_level)) | is_quiet
-    saturated = (stats.rail_share >= th.saturated_share) | (
-        ~flat & (stats.extreme_count >= min_extreme) & (stats.extreme_share >= th.saturated_share))
-    stuck = flat | (stats.longest_run >= min_run)
-    codes = np.where(dead, _DEAD, np.where(stuck, _STUCK, np.where(saturated, _SATURATED, 0))).astype(np.int8)
-    codes[~layout.known] = 0
+    codes = np.empty(len(layout.quantities), dtype=np.int8)
+    # one compiled pass instead of some twenty numpy calls on arrays of a dozen channels
+    _fault_codes_kernel(stats.std, stats.mean, stats.longest_run, stats.extreme_count, stats.extreme_share, stats.rail_share,
+                        layout.known, layout.dead_std, layout.zero_level, np.asarray(quiet, dtype=np.float64),
+                        float(th.quiet_ratio), float(th.saturated_share), min_run, min_extreme, codes)
     return codes
+
+
+@numba.njit(cache=True, fastmath=False, error_model="numpy")
+def _fault_codes_kernel(std, mean, longest_run, extreme_count, extreme_share, rail_share, known, dead_std, zero_level, quiet,
+                        quiet_ratio, saturated_share, min_run, min_extreme, codes):  # pragma: no cover - compiled
+    """Per channel: dead, else stuck, else saturated, else healthy (0); 0 for a quantity without limits.
+
+    Dead: flat (std below ``dead_std``) at zero, or quiet (std below ``quiet_ratio`` × a finite
+    reference) without being flat. Stuck: flat, or a run of at least ``min_run`` repeats.
+    Saturated: ``saturated_share`` of the samples on the rail, or (not flat) at least ``min_extreme``
+    samples, and that share, on the second's extreme. Comparisons only, plus the one product
+    ``quiet_ratio × reference``, as the vectorised form had them.
+    """
+    for i in range(codes.size):
+        flat = std[i] < dead_std[i]
+        reference = quiet[i]
+        is_quiet = math.isfinite(reference) and std[i] < quiet_ratio * reference and not flat
+        code = 0
+        if (flat and abs(mean[i]) <= zero_level[i]) or is_quiet:
+            code = _DEAD
+        elif flat or longest_run[i] >= min_run:
+            code = _STUCK
+        elif rail_share[i] >= saturated_share or (not flat and extreme_count[i] >= min_extreme
+                                                   and extreme_share[i] >= saturated_share):
+            code = _SATURATED
+        codes[i] = code if known[i] else 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -333,6 +429,79 @@ class ChannelReference:
     offset: float = 0.0
     spread: float = 0.0
     moving_std: float = math.nan
+
+
+@dataclass(frozen=True, slots=True)
+class ReferenceArrays:
+    """A fleet reference's figures for one channel tuple, as arrays in that order.
+
+    Attributes
+    ----------
+    moving_std : ndarray
+        :attr:`ChannelReference.moving_std` per channel (NaN: no reference for the channel).
+    offset, spread : ndarray
+        :attr:`ChannelReference.offset` and :attr:`ChannelReference.spread` (0: no reference).
+    """
+
+    moving_std: FloatArray
+    offset: FloatArray
+    spread: FloatArray
+
+    @staticmethod
+    def of(reference: Mapping[str, ChannelReference], names: Sequence[str]) -> ReferenceArrays:
+        refs = [reference.get(name) for name in names]
+        arrays = ReferenceArrays(np.array([r.moving_std if r is not None else math.nan for r in refs]),
+                                 np.array([r.offset if r is not None else 0.0 for r in refs]),
+                                 np.array([r.spread if r is not None else 0.0 for r in refs]))
+        for values in (arrays.moving_std, arrays.offset, arrays.spread):
+            values.flags.writeable = False  # shared by every vehicle that reads the same table
+        return arrays
+
+
+class ReferenceTable(Mapping[str, ChannelReference]):
+    """A read-only mapping of channel → :class:`ChannelReference` that keeps its arrays per channel tuple.
+
+    The fleet's reference for a class is shared by all its vehicles for seconds at a time, so the
+    per-frame lookups of :meth:`ChannelHealthMonitor.update` become one dictionary hit.
+
+    Parameters
+    ----------
+    entries : mapping of str to ChannelReference
+        Copied: the table never changes, which is what makes its arrays safe to keep.
+    """
+
+    __slots__ = ("_entries", "_arrays")
+
+    def __init__(self, entries: Mapping[str, ChannelReference]) -> None:
+        self._entries = dict(entries)
+        self._arrays: dict[tuple[str, ...], ReferenceArrays] = {}
+
+    def __getitem__(self, name: str) -> ChannelReference:
+        return self._entries[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._entries)
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def __repr__(self) -> str:
+        return f"ReferenceTable({self._entries!r})"
+
+    def arrays(self, names: tuple[str, ...]) -> ReferenceArrays:
+        """The figures of ``names``, in that order (built once per channel tuple)."""
+        arrays = self._arrays.get(names)
+        if arrays is None:
+            arrays = self._arrays[names] = ReferenceArrays.of(self._entries, names)
+        return arrays
+
+
+def _reference_arrays(reference: Mapping[str, ChannelReference] | None, names: tuple[str, ...]) -> ReferenceArrays | None:
+    if not reference:
+        return None
+    if isinstance(reference, ReferenceTable):
+        return reference.arrays(names)
+    return ReferenceArrays.of(reference, names)
 
 
 @dataclass(frozen=True, slots=True)
@@ -381,8 +550,10 @@ class ChannelLevels:
 class ChannelHealthMonitor:
     """Health of every channel of one vehicle; feed it each frame, in order.
 
-    State is kept in arrays indexed by channel, so one update costs a few dozen numpy calls
-    whatever the number of channels.
+    State is kept in arrays indexed by channel, so one update costs a few dozen numpy calls and
+    four compiled loops (the counts of :func:`frame_statistics`, the per-second detectors, the
+    exponential means and the hysteresis; see :func:`compile_kernels`) whatever the number of
+    channels.
 
     Parameters
     ----------
@@ -406,13 +577,29 @@ class ChannelHealthMonitor:
         self._ring = np.zeros((n, w), dtype=np.int8)
         self._ring_pos = np.zeros(n, dtype=np.int64)
         self._detail: list[str] = [""] * n
+        # positions of the unhealthy channels, kept until a flag changes (None: to be worked out)
+        self._faulty: tuple[int, ...] | None = ()
+        self._unhealthy: frozenset[str] = frozenset()
         #: The latest frame's contribution to the fleet reference.
         self.levels = ChannelLevels((), np.zeros(0), np.zeros(0))
 
     @property
     def unhealthy(self) -> frozenset[str]:
         """Channels (end-A names) the estimators must not use."""
-        return frozenset(self._names[i] for i in np.flatnonzero(self._fault[: len(self._names)]))
+        self._faulty_positions()
+        return self._unhealthy
+
+    def faults(self) -> list[ChannelStatus]:
+        """The unhealthy channels' status, in the order of :meth:`status` (which builds every channel's)."""
+        return [ChannelStatus(self._names[i], False, _CODES[int(self._fault[i])], float(self._since[i]), self._detail[i])
+                for i in self._faulty_positions()]
+
+    def _faulty_positions(self) -> tuple[int, ...]:
+        """Positions of the unhealthy channels (and :attr:`unhealthy`), worked out again after a flag changed."""
+        if self._faulty is None:
+            self._faulty = tuple(np.nonzero(self._fault[: len(self._names)])[0].tolist())
+            self._unhealthy = frozenset(self._names[i] for i in self._faulty)
+        return self._faulty
 
     def status(self) -> dict[str, ChannelStatus]:
         """Every channel seen, healthy or not."""
@@ -462,14 +649,13 @@ class ChannelHealthMonitor:
         stats = frame_statistics(samples, full_scale)
         moving = speed_mps >= MOVING_SPEED_MPS
         duration = stats.n_samples / rate_hz
-        refs = [reference.get(name) for name in names] if reference else None
-        quiet = np.full(len(names), math.nan)
+        refs = _reference_arrays(reference, names)
+        quiet = layout.nan.copy()
         if moving:
             own = self._log_std_s[idx] >= 60.0
             quiet[own] = np.exp(self._log_std[idx[own]])
             if refs is not None:
-                fleet = np.array([r.moving_std if r is not None else math.nan for r in refs])
-                quiet = np.where(np.isfinite(fleet), fleet, quiet)
+                quiet = np.where(np.isfinite(refs.moving_std), refs.moving_std, quiet)
         codes = _fault_codes(layout, stats, rate_hz, th, quiet)
         sound = codes == 0
         current = self._fault[idx]
@@ -481,18 +667,17 @@ class ChannelHealthMonitor:
         if moving:
             _ema_into(self._log_std, self._log_std_s, idx[steady], np.log(np.maximum(stats.std[steady], 1e-12)), duration, 120.0)
         # bias against the siblings, less what is normal for the channel in the fleet
-        offsets = np.full(len(names), math.nan)
+        offsets = layout.nan.copy()
         level = self._level[idx]
         warm = sound & ((current == 0) | (current == _BIASED)) & (self._level_s[idx] >= th.bias_tau_s)
         for group in layout.groups:
             members = group[warm[group]]
             if members.size >= 3:  # with two, a difference cannot say which one is wrong
                 offsets[members] = level[members] - _median(level[members])
-        ref_offset, limit = np.zeros(len(names)), layout.bias_limit
+        ref_offset, limit = layout.zero, layout.bias_limit
         if refs is not None:
-            ref_offset = np.array([r.offset if r is not None else 0.0 for r in refs])
-            spread = np.array([r.spread if r is not None else 0.0 for r in refs])
-            limit = np.maximum(limit, th.fleet_sigmas * spread)
+            ref_offset = refs.offset
+            limit = np.maximum(limit, th.fleet_sigmas * refs.spread)
         excess = offsets - ref_offset
         with np.errstate(invalid="ignore"):
             biased = sound & (np.abs(excess) > limit)
@@ -509,19 +694,15 @@ class ChannelHealthMonitor:
                  stats: FrameStatistics, excess: FloatArray, limit: FloatArray, drifting: npt.NDArray[np.bool_]) -> None:
         """Hysteresis: trip on enough faulty seconds in the window, clear after a clean run."""
         th = self.thresholds
-        self._ring[idx, self._ring_pos[idx] % th.trip_window_s] = codes
-        self._ring_pos[idx] += 1
-        clean = codes == 0
-        self._clean_run[idx] = np.where(clean, self._clean_run[idx] + 1, 0)
-        cleared = idx[clean & (current != 0) & (self._clean_run[idx] >= th.clear_seconds)]
-        self._fault[cleared] = 0
-        self._since[cleared] = math.nan
-        window = self._ring[idx]
-        tripping = ~clean & (current == 0) & (np.count_nonzero(window, axis=1) >= th.trip_seconds)
-        for pos in np.flatnonzero(tripping).tolist():
+        tripping = np.empty(idx.size, dtype=np.bool_)
+        if _advance_kernel(idx, codes, current, self._ring, self._ring_pos, self._clean_run, self._fault, self._since,
+                           int(th.trip_window_s), int(th.clear_seconds), int(th.trip_seconds), tripping):
+            self._faulty = None  # some cleared
+        for pos in np.nonzero(tripping)[0].tolist():
+            self._faulty = None
             i = int(idx[pos])
             # the fault seen most often in the window names it (ties: the order of FAULTS)
-            code = int(np.argmax(np.bincount(window[pos], minlength=len(_CODES))[1:])) + 1
+            code = int(np.argmax(np.bincount(self._ring[i], minlength=len(_CODES))[1:])) + 1
             self._fault[i], self._since[i] = code, time_s
             # the figure at the moment of the decision (kept: the stored flags change only with it)
             if code == _BIASED:
@@ -545,6 +726,7 @@ class ChannelHealthMonitor:
             if name not in self._index:
                 self._add(name)
             i = self._index[name]
+            self._faulty = None
             self._fault[i], self._since[i] = _CODES.index(fault), since_s
             self._clean_run[i] = 0
             self._detail[i] = detail
@@ -574,18 +756,82 @@ class ChannelHealthMonitor:
         self._index[name] = i
 
 
+@numba.njit(cache=True, fastmath=False)
+def _advance_kernel(idx, codes, current, ring, ring_pos, clean_run, fault, since, window_s, clear_seconds, trip_seconds,
+                    tripping):  # pragma: no cover - compiled
+    """The counting part of :meth:`ChannelHealthMonitor._advance`, per channel, in place.
+
+    Puts each second's code in the channel's ring, counts its clean run, clears a faulty channel
+    after ``clear_seconds`` clean seconds, and marks in ``tripping`` the healthy channels faulty
+    now with at least ``trip_seconds`` faulty seconds in the ring. Integers only. Returns the
+    number of channels cleared.
+    """
+    cleared = 0
+    for k in range(idx.size):
+        i = idx[k]
+        clean = codes[k] == 0
+        ring[i, ring_pos[i] % window_s] = codes[k]
+        ring_pos[i] += 1
+        clean_run[i] = clean_run[i] + 1 if clean else 0
+        if clean and current[k] != 0 and clean_run[i] >= clear_seconds:
+            fault[i] = 0
+            since[i] = math.nan
+            cleared += 1
+        faulty = 0
+        for j in range(ring.shape[1]):
+            if ring[i, j] != 0:
+                faulty += 1
+        tripping[k] = not clean and current[k] == 0 and faulty >= trip_seconds
+    return cleared
+
+
+_compiled = False
+
+
+def compile_kernels() -> None:
+    """Have numba load (or, the first time, compile: a few seconds of CPU) the monitor's kernels now.
+
+    For the types frames bring (read-only float32 samples, with and without a full scale), so
+    that this happens at start-up (``warm_up_estimators``) rather than on a vehicle's first frame.
+    """
+    global _compiled
+    if _compiled:
+        return
+    names = ("b1.wz", "b2.wz", "c.wz", "b1.ay", "b2.ay", "c.ay")
+    samples = np.random.default_rng(0).normal(0.0, 0.05, (len(names), 200)).astype(np.float32)
+    samples.flags.writeable = False
+    monitor = ChannelHealthMonitor()
+    for second in range(3):  # moving: every update path, the own-history one included
+        monitor.update(float(second), names, samples, 200.0, 30.0, np.full(len(names), 100.0) if second else None)
+    _compiled = True
+
+
 def _ema_into(value: FloatArray, seconds: FloatArray, idx: npt.NDArray[np.intp], sample: FloatArray, duration: float, tau: float) -> None:
     """Exponential means with the time constant ``tau`` [s], in place; a plain mean until ``tau`` is covered.
 
     ``seconds`` holds the seconds of data behind each mean.
     """
-    if idx.size == 0:
-        return
-    had = seconds[idx]
-    weight = np.where(had > 0.0, np.maximum(duration / tau, duration / (had + duration)), 1.0)
-    old = np.where(np.isnan(value[idx]), sample, value[idx])
-    value[idx] = old + weight * (sample - old)
-    seconds[idx] = had + duration
+    if idx.size:
+        _ema_kernel(value, seconds, idx, sample, float(duration), float(tau))
+
+
+@numba.njit(cache=True, fastmath=False, error_model="numpy")
+def _ema_kernel(value, seconds, idx, sample, duration, tau):  # pragma: no cover - compiled
+    """:func:`_ema_into`'s update, channel by channel, in the operations (and order) numpy's
+    vectorised form used: ``weight = max(d/τ, d/(had + d))`` (1 for a first second),
+    ``old + weight · (sample − old)`` (no fused multiply-add: ``fastmath`` is off)."""
+    for k in range(idx.size):
+        i = idx[k]
+        had = seconds[i]
+        weight = 1.0
+        if had > 0.0:
+            by_tau, by_data = duration / tau, duration / (had + duration)
+            weight = by_tau if (by_tau >= by_data or by_tau != by_tau) else by_data  # np.maximum: NaN wins
+        old = value[i]
+        if math.isnan(old):
+            old = sample[k]
+        value[i] = old + weight * (sample[k] - old)
+        seconds[i] = had + duration
 
 
 def _median(values: FloatArray) -> float:

@@ -21,6 +21,7 @@ from backend.storage import migrate, network_store
 from backend.storage.db import session_factory
 from backend.storage.segment_index import SegmentIndex
 from backend.transport.base import Transport
+from estimator import health
 from estimator.estimation.base import SampleBlock
 from estimator.estimation.vehicle import VehicleEstimators
 from estimator.vehicles import VEHICLE_CLASSES
@@ -85,6 +86,7 @@ def warm_up_estimators(calibrations: Calibrations) -> float:
         for second in range(WARM_UP_BLOCKS):
             block = {channel: rng.normal(0.0, 0.05, n) for channel in channels}
             estimators.push(SampleBlock(float(second), WARM_UP_RATE_HZ, WARM_UP_SPEED_MPS, block))
+    health.compile_kernels()  # the sensor-health monitor's kernels, likewise
     return time.perf_counter() - started
 
 

@@ -33,6 +33,7 @@ MAX_SWITCH_COST = 12.0
 MAX_GAP_S = 60.0  # beyond this the previous match says nothing about this one
 MAX_HYPOTHESES = 8
 MAX_ACCURACY_M = 50.0
+MAX_CACHED_NEIGHBOURHOODS = 65536  # grid neighbourhoods kept per matcher (a few MB at most)
 
 
 @dataclass(frozen=True, slots=True)
@@ -120,6 +121,13 @@ class MapMatcher:
         self._x1, self._y1 = np.concatenate(x1), np.concatenate(y1)
         self._c0, self._c1 = np.concatenate(c0), np.concatenate(c1)
         self._owner = np.concatenate(owner)
+        # what every projection needs of an edge, once (the same elementwise operations as per fix)
+        self._dx, self._dy = self._x1 - self._x0, self._y1 - self._y0
+        length2 = self._dx * self._dx + self._dy * self._dy
+        self._length2 = np.where(length2 > 0, length2, 1.0)
+        self._dc = self._c1 - self._c0
+        self._azimuth = np.degrees(np.arctan2(self._dx, self._dy)) % 360.0
+        self._near: dict[tuple[int, int, int], np.ndarray] = {}
         grid: dict[tuple[int, int], list[int]] = defaultdict(list)
         for edge in range(len(self._x0)):
             ix0, ix1 = sorted((self._x0[edge], self._x1[edge]))
@@ -134,23 +142,34 @@ class MapMatcher:
     def _edges_near(self, x: float, y: float, radius: float) -> np.ndarray:
         reach = int(math.ceil(radius / GRID_CELL_M))
         gx, gy = int(x // GRID_CELL_M), int(y // GRID_CELL_M)
+        key = (gx, gy, reach)
+        edges = self._near.get(key)
+        if edges is None:
+            edges = self._neighbourhood(gx, gy, reach)
+            if len(self._near) >= MAX_CACHED_NEIGHBOURHOODS:
+                self._near.clear()
+            self._near[key] = edges  # a vehicle stays in a few cells for many fixes
+        return edges
+
+    def _neighbourhood(self, gx: int, gy: int, reach: int) -> np.ndarray:
+        """Edges in the cells within ``reach`` cells of ``(gx, gy)``, sorted, each once (read-only)."""
         found = [
             self._grid[cell]
             for cell in ((gx + i, gy + j) for i in range(-reach, reach + 1) for j in range(-reach, reach + 1))
             if cell in self._grid
         ]
-        return np.unique(np.concatenate(found)) if found else np.zeros(0, dtype=int)
+        edges = np.unique(np.concatenate(found)) if found else np.zeros(0, dtype=int)
+        edges.flags.writeable = False
+        return edges
 
     def _project(self, x: float, y: float, edges: np.ndarray) -> tuple[np.ndarray, ...]:
         ax, ay = self._x0[edges], self._y0[edges]
-        dx, dy = self._x1[edges] - ax, self._y1[edges] - ay
-        length2 = dx * dx + dy * dy
-        t = np.clip(((x - ax) * dx + (y - ay) * dy) / np.where(length2 > 0, length2, 1.0), 0.0, 1.0)
+        dx, dy = self._dx[edges], self._dy[edges]
+        t = np.clip(((x - ax) * dx + (y - ay) * dy) / self._length2[edges], 0.0, 1.0)
         px, py = ax + t * dx, ay + t * dy
         distance = np.hypot(x - px, y - py)
-        chainage = self._c0[edges] + t * (self._c1[edges] - self._c0[edges])
-        azimuth = np.degrees(np.arctan2(dx, dy)) % 360.0
-        return distance, chainage, px, py, azimuth
+        chainage = self._c0[edges] + t * self._dc[edges]
+        return distance, chainage, px, py, self._azimuth[edges]
 
     def _candidates(self, x: float, y: float, radius: float) -> list[_Candidate]:
         edges = self._edges_near(x, y, radius)
@@ -159,16 +178,15 @@ class MapMatcher:
         distance, chainage, px, py, azimuth = self._project(x, y, edges)
         order = np.argsort(distance)
         chosen: list[_Candidate] = []
-        for k in order:
-            if distance[k] > radius:
+        # Python numbers (the same values) for the loop: numpy scalars cost more per operation
+        for line, c, cx, cy, d, a in zip(self._owner[edges[order]].tolist(), chainage[order].tolist(), px[order].tolist(),
+                                         py[order].tolist(), distance[order].tolist(), azimuth[order].tolist()):
+            if d > radius:
                 break
-            line = int(self._owner[edges[k]])
             # One candidate per line, unless the line passes this point twice (a loop).
-            if any(c.line == line and abs(c.chainage_m - chainage[k]) < 2 * radius for c in chosen):
+            if any(k.line == line and abs(k.chainage_m - c) < 2 * radius for k in chosen):
                 continue
-            chosen.append(
-                _Candidate(line, float(chainage[k]), float(px[k]), float(py[k]), float(distance[k]), float(azimuth[k]))
-            )
+            chosen.append(_Candidate(line, c, cx, cy, d, a))
         return chosen
 
     def distance_to_line(self, x: float, y: float, line: int, radius: float) -> float:
@@ -217,12 +235,14 @@ class MapMatcher:
                 direction = "increasing" if off <= 90.0 else "decreasing"
                 cost += min(0.5 * (min(off, 180.0 - off) / HEADING_SIGMA_DEG) ** 2, 8.0)
             if state is not None and state.hypotheses:
-                best, best_prev = min(
-                    ((prev.cost + self._transition(prev, cand, travelled, radius), prev) for prev in state.hypotheses),
-                    key=lambda item: item[0],
-                )
+                # the cheapest way in (the first of equal costs, as min() would pick)
+                best, best_prev = 0.0, None  # hypotheses is not empty: best_prev is set below
+                for prev in state.hypotheses:
+                    total = prev.cost + self._transition(prev, cand, travelled, radius)
+                    if best_prev is None or total < best:
+                        best, best_prev = total, prev
                 cost += best
-                if direction is None:
+                if direction is None and best_prev is not None:
                     direction = _direction_from_motion(best_prev, cand)
             hypotheses.append(_Hypothesis(cand.line, cand.chainage_m, cand.x, cand.y, cost, direction))
         floor = min(h.cost for h in hypotheses)

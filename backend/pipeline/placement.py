@@ -66,8 +66,15 @@ class VehicleTrack:
 
     def at(self, time_s: float) -> Placed:
         """The vehicle's place at ``time_s`` (line None: off the map, or no fix near that time)."""
-        before = max((p for p in self._fixes if p.time_s <= time_s), key=lambda p: p.time_s, default=None)
-        after = min((p for p in self._fixes if p.time_s >= time_s), key=lambda p: p.time_s, default=None)
+        # the latest fix at or before, the earliest at or after (the first of equal times: as max/min pick)
+        before: Placed | None = None
+        after: Placed | None = None
+        for p in self._fixes:
+            t = p.time_s
+            if t <= time_s and (before is None or t > before.time_s):
+                before = p
+            if t >= time_s and (after is None or t < after.time_s):
+                after = p
         candidates = [p for p in (before, after) if p is not None and abs(p.time_s - time_s) <= MAX_BRIDGE_S]
         if not candidates:
             return Placed(time_s, None, None, None)

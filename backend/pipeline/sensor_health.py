@@ -30,7 +30,8 @@ from typing import Any
 import numpy as np
 
 from backend.codec import Frame
-from estimator.health import DEFAULT_THRESHOLDS, FAULTS, ChannelHealthMonitor, ChannelLevels, ChannelReference, HealthThresholds
+from estimator.health import (DEFAULT_THRESHOLDS, FAULTS, ChannelHealthMonitor, ChannelLevels, ChannelReference, HealthThresholds,
+                              ReferenceTable)
 
 NS = 1_000_000_000
 INT16_MAX = 32767
@@ -80,10 +81,30 @@ class FleetHealthReference:
     max_age_s: float = 300.0
     refresh_s: float = 10.0
     _reports: dict[str, dict[str, dict[tuple[str, str], _Report]]] = field(default_factory=dict)
-    _cache: dict[str, tuple[float, dict[str, ChannelReference]]] = field(default_factory=dict)
+    _cache: dict[str, tuple[float, ReferenceTable]] = field(default_factory=dict)
+    # per vehicle, (class, channels) → its reports in the channels' order: the objects _reports
+    # holds, so the per-frame update skips three lookups per channel (dropped with the reports)
+    _own: dict[tuple[str, str], dict[tuple[str, tuple[str, ...]], list[_Report]]] = field(default_factory=dict)
 
     def report(self, vehicle_class: str, vehicle: tuple[str, str], levels: ChannelLevels, time_s: float) -> None:
         """Record a vehicle's latest levels (NaN entries leave its previous report in place)."""
+        own = self._own.setdefault(vehicle, {})
+        reports = own.get((vehicle_class, levels.channels))
+        if reports is None:
+            self._report_new(vehicle_class, vehicle, levels, time_s)
+            per_channel = self._reports[vehicle_class]
+            own[(vehicle_class, levels.channels)] = [per_channel[name][vehicle] for name in levels.channels]
+            return
+        for old, offset, moving_std in zip(reports, levels.offset.tolist(), levels.moving_std.tolist()):
+            # keep the last valid value of each figure, refreshed in time
+            old.time_s = time_s
+            if math.isfinite(offset):
+                old.offset = offset
+            if math.isfinite(moving_std):
+                old.moving_std = moving_std
+
+    def _report_new(self, vehicle_class: str, vehicle: tuple[str, str], levels: ChannelLevels, time_s: float) -> None:
+        """:meth:`report` through the dictionaries, for channels it may not have seen from this vehicle."""
         per_channel = self._reports.setdefault(vehicle_class, {})
         for name, offset, moving_std in zip(levels.channels, levels.offset.tolist(), levels.moving_std.tolist()):
             reports = per_channel.setdefault(name, {})
@@ -91,7 +112,6 @@ class FleetHealthReference:
             if old is None:
                 reports[vehicle] = _Report(time_s, offset, moving_std)
                 continue
-            # keep the last valid value of each figure, refreshed in time
             old.time_s = time_s
             if math.isfinite(offset):
                 old.offset = offset
@@ -100,6 +120,7 @@ class FleetHealthReference:
 
     def forget(self, vehicle: tuple[str, str]) -> None:
         """Drop a vehicle's reports (it went offline)."""
+        self._own.pop(vehicle, None)
         for per_channel in self._reports.values():
             for reports in per_channel.values():
                 reports.pop(vehicle, None)
@@ -112,7 +133,7 @@ class FleetHealthReference:
         """
         cached = self._cache.get(vehicle_class)
         if cached is not None and 0.0 <= now_s - cached[0] < self.refresh_s:
-            return cached[1]
+            return cached[1]  # a read-only table: its per-channel arrays are built once for all vehicles
         out: dict[str, ChannelReference] = {}
         for name, reports in self._reports.get(vehicle_class, {}).items():
             fresh = [r for r in reports.values() if now_s - r.time_s <= self.max_age_s]
@@ -122,12 +143,13 @@ class FleetHealthReference:
                 continue
             centre, spread = 0.0, 0.0
             if offsets.size >= self.min_vehicles:
-                centre = float(np.median(offsets))
-                spread = 1.4826 * float(np.median(np.abs(offsets - centre)))
-            moving_std = float(np.median(stds)) if stds.size >= self.min_vehicles else math.nan
+                centre = _median(offsets)
+                spread = 1.4826 * _median(np.abs(offsets - centre))
+            moving_std = _median(stds) if stds.size >= self.min_vehicles else math.nan
             out[name] = ChannelReference(centre, spread, moving_std)
-        self._cache[vehicle_class] = (now_s, out)
-        return out
+        table = ReferenceTable(out)
+        self._cache[vehicle_class] = (now_s, table)
+        return table
 
 
 class VehicleHealthTracker:
@@ -151,16 +173,29 @@ class VehicleHealthTracker:
         self.fleet = fleet
         self.monitor = ChannelHealthMonitor(thresholds)
         self._persisted: dict[str, Any] | None = None
+        self._full_scale: tuple[str, tuple[float, ...] | None, np.ndarray | None] = ("", None, None)
 
     def update(self, frame: Frame) -> frozenset[str]:
         """Take one frame; return the travel-order channels the estimators must not use for it."""
         time_s = frame.t0_ns / NS
         reference = self.fleet.reference(self.vehicle_class, time_s) if self.fleet is not None else None
         unhealthy = self.monitor.update(time_s, frame.channels, frame.samples, frame.rate_hz, frame.speed_mps,
-                                        full_scale_of(frame), reference)
+                                        self._full_scale_of(frame), reference)
         if self.fleet is not None:
             self.fleet.report(self.vehicle_class, self.vehicle, self.monitor.levels, time_s)
+        if not unhealthy:
+            return frozenset()
         return frozenset(travel_name(name, frame.leading_end) for name in unhealthy)
+
+    def _full_scale_of(self, frame: Frame) -> np.ndarray | None:
+        """:func:`full_scale_of`, kept while the frames' scales stay the same (a unit's usually do)."""
+        dtype, scale, full_scale = self._full_scale
+        if frame.dtype != dtype or frame.scale != scale:
+            full_scale = full_scale_of(frame)
+            if full_scale is not None:
+                full_scale.flags.writeable = False
+            self._full_scale = (frame.dtype, frame.scale, full_scale)
+        return full_scale
 
     def restore(self, health: Mapping[str, Any] | None) -> None:
         """Start from flags stored earlier (a restarted worker keeps abstaining on a bad sensor)."""
@@ -176,10 +211,7 @@ class VehicleHealthTracker:
 
     def as_json(self) -> dict[str, Any]:
         """The flags as stored in ``vehicles.health``: the status and each unhealthy channel."""
-        channels = {
-            s.channel: {"fault": s.fault, "since": _iso(s.since_s), "detail": s.detail}
-            for s in self.monitor.status().values() if not s.healthy
-        }
+        channels = {s.channel: {"fault": s.fault, "since": _iso(s.since_s), "detail": s.detail} for s in self.monitor.faults()}
         return {"status": "degraded" if channels else "ok", "channels": dict(sorted(channels.items()))}
 
     def pending(self) -> dict[str, Any] | None:
@@ -190,6 +222,26 @@ class VehicleHealthTracker:
     def persisted(self, health: dict[str, Any]) -> None:
         """Note that ``health`` is now what the database holds."""
         self._persisted = health
+
+
+def _median(values: np.ndarray) -> float:
+    """``float(np.median(values))`` of a 1-D array of finite floats, by the same steps.
+
+    The same partition (same ``kth``, so ties such as 0.0 and -0.0 land alike) and the same mean
+    of the middle one or two values, without np.median's general-purpose layers, which cost more
+    than the work at a fleet's size.
+    """
+    size = values.size
+    if size == 0:
+        return float(np.median(values))  # NaN, with numpy's warning
+    half = size // 2
+    if size % 2:
+        part = np.partition(values, [half, -1])  # -1: where np.median looks for NaN (there is none)
+        middle = part[half:half + 1]
+    else:
+        part = np.partition(values, [half - 1, half, -1])
+        middle = part[half - 1:half + 1]
+    return float(np.add.reduce(middle, axis=0) / middle.size)
 
 
 def _iso(time_s: float | None) -> str | None:

@@ -123,17 +123,18 @@ def test_estimates_are_stored_with_their_frame_and_linked_when_the_pass_ends(pla
         assert session.scalars(select(Estimate.pass_id).where(Estimate.pass_id.is_(None))).all() == []
 
 
-def test_warm_up_compiles_the_estimator_kernels_before_any_frame() -> None:
+def test_warm_up_compiles_the_estimator_and_sensor_health_kernels_before_any_frame() -> None:
     # Run in a fresh interpreter: in this one another test may have compiled them already.
     script = (
         "from backend.ingest.runtime import warm_up_estimators\n"
         "from backend.pipeline.calibrations import Calibrations\n"
+        "from estimator import health\n"
         "from estimator.estimation import model_based, multiple_model\n"
-        "kernels = (model_based._recursion, multiple_model._bank_quad_kernel)\n"
+        "kernels = (model_based._recursion, multiple_model._bank_quad_kernel, health._row_counts_kernel, health._ema_kernel)\n"
         "before = [len(k.signatures) for k in kernels]\n"
         "seconds = warm_up_estimators(Calibrations.from_paths([]))\n"
         "print(before, [len(k.signatures) for k in kernels], seconds > 0)\n"
     )
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300, check=False)
     assert done.returncode == 0, done.stderr
-    assert done.stdout.split("\n")[0] == "[0, 0] [1, 1] True"
+    assert done.stdout.split("\n")[0] == "[0, 0, 0, 0] [1, 1, 1, 1] True"
