@@ -44,6 +44,7 @@ log = logging.getLogger(__name__)
 ALIVE_KEYEXPR = "adhesion/v1/**/alive"
 RETRY_FIRST_S = 0.5  # first wait before a failed batch is tried again; doubles up to RETRY_MAX_S
 RETRY_MAX_S = 5.0  # a restarted database is used within this long of accepting connections
+IDLE_POLL_S = 0.25  # longest wait for a first frame before the worker looks at its stop flag again
 STOP_RETRY_S = 10.0  # when stopping, how long a failing batch is still retried before it is counted as failed
 
 
@@ -175,14 +176,24 @@ class IngestService:
             self._offline.put(vehicle)
 
     def _take_batch(self) -> list[_Queued]:
-        batch: list[_Queued] = []
-        deadline = time.monotonic() + self.batch_interval_s
+        """The next batch: closed ``batch_interval_s`` after its oldest frame was received, or at
+        ``batch_max`` frames (empty: nothing came for ``IDLE_POLL_S`` or the interval).
+
+        Counted from the oldest frame's arrival, not from when this batch was started: frames that
+        queued up while the previous batch was processed are taken at once, so a busy worker does
+        not add a full interval of waiting to every batch (that made the batch cycle the interval
+        divided by one minus the worker's load: 1.25 s at 80 % of a core, for a 0.25 s interval).
+        """
+        try:
+            first = self._queue.get(timeout=min(self.batch_interval_s, IDLE_POLL_S))
+        except queue.Empty:
+            return []
+        batch = [first]
+        deadline = first.received_monotonic + self.batch_interval_s
         while len(batch) < self.batch_max:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                break
+            remaining = deadline - self.clock.monotonic()
             try:
-                batch.append(self._queue.get(timeout=remaining))
+                batch.append(self._queue.get(timeout=remaining) if remaining > 0 else self._queue.get_nowait())
             except queue.Empty:
                 break
         return batch

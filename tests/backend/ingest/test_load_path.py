@@ -13,6 +13,7 @@ import pytest
 from sqlalchemy import select
 
 from backend.codec import encode_frame, frame_key
+from backend.core.clock import ManualClock
 from backend.ingest.service import IngestService
 from backend.ingest.sink import BatchResult, IngestSink
 from backend.pipeline.calibrations import Calibrations
@@ -69,6 +70,46 @@ def test_a_full_queue_drops_and_counts_instead_of_blocking_forever() -> None:
     m = service.metrics
     assert m.frames_received == 9 == m.frames_accepted + m.frames_dropped_overload
     assert 'adhesion_frames_total{outcome="dropped_overload"} 5' in m.prometheus()
+
+
+class _CountingSink(_StuckSink):
+    """A stuck sink that also keeps the size of each batch it was given."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.batches: list[int] = []
+
+    def process(self, frames, rejections=()):  # type: ignore[no-untyped-def]
+        self.batches.append(len(frames) + len(rejections))
+        return super().process(frames, rejections)
+
+
+def test_frames_that_queued_during_a_batch_are_taken_without_waiting_another_interval() -> None:
+    """A batch closes an interval after its oldest frame arrived, not after it was started.
+
+    On a clock the test moves: frames 2–4 arrive while the first batch is stuck, and the clock then
+    passes their interval (an hour). They must be stored at once, in batches of ``batch_max``, not
+    an hour later.
+    """
+    clock = ManualClock(dt.datetime.now(dt.UTC))
+    transport = MemoryTransport()
+    sink = _CountingSink()
+    service = IngestService(transport, sink, clock=clock, batch_max=2, batch_interval_s=3600.0)  # type: ignore[arg-type]
+    service.start()
+    try:
+        key = frame_key("chiltern", "168001")
+        for seq in (0, 1):
+            transport.publish(key, encode_frame(frame(seq)))
+        assert sink.entered.wait(5)  # batch_max closed the first batch, which is stuck
+        for seq in (2, 3, 4):
+            transport.publish(key, encode_frame(frame(seq)))
+        clock.advance(7200.0)
+        sink.release.set()
+        assert wait_for(lambda: sum(sink.batches) == 5, 10.0), sink.batches
+    finally:
+        sink.release.set()
+        service.stop()
+    assert sink.batches == [2, 2, 1]
 
 
 T0_NS = 1_800_000_000 * 1_000_000_000
