@@ -38,7 +38,7 @@ from dataclasses import dataclass, field, replace
 from zoneinfo import ZoneInfo
 
 from sqlalchemy import exc as sa_exc
-from sqlalchemy import select, tuple_, update
+from sqlalchemy import select, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -50,6 +50,7 @@ from backend.pipeline.sensor_health import FleetHealthReference, VehicleHealthTr
 from backend.pipeline.vehicle_stream import EstimateRecord, VehicleStream
 from backend.storage.db import read_session_factory
 from backend.storage.estimates_store import estimate_rows, insert_estimate_rows, store_passes
+from backend.storage.key_sets import key_join, key_params
 from backend.storage.ledger import REJECTED_DIGEST, Claim, FrameRef, claim_frames, claim_many, peek_many, peek_unknown, unclaim
 from backend.storage.models import Vehicle, VehicleRejection
 from backend.storage.segment_index import SegmentIndex
@@ -579,7 +580,10 @@ def _lock_vehicle_rows(session: Session, keys: Sequence[tuple[str, str]]) -> Non
     rejections) never takes a vehicle lock out of that order. SQLite locks the whole file."""
     if not keys or session.get_bind().dialect.name != "postgresql":
         return
-    for start in range(0, len(keys), 500):
-        chunk = keys[start:start + 500]
-        session.execute(select(Vehicle.id).where(tuple_(Vehicle.fleet, Vehicle.vehicle_id).in_(chunk))
-                        .order_by(Vehicle.fleet.collate("C"), Vehicle.vehicle_id.collate("C")).with_for_update())
+    session.execute(_LOCK_VEHICLES, key_params("postgresql", keys, _VEHICLE_KINDS))
+
+
+_VEHICLE_KINDS = ("str", "str")  # fleet, vehicle_id
+_LOCK_VEHICLES = (select(Vehicle.id)
+                  .select_from(key_join("postgresql", Vehicle.__table__, (Vehicle.fleet, Vehicle.vehicle_id), _VEHICLE_KINDS))
+                  .order_by(Vehicle.fleet.collate("C"), Vehicle.vehicle_id.collate("C")).with_for_update(of=Vehicle.__table__))

@@ -108,8 +108,7 @@ def store_passes(session: Session, passes: Sequence[tuple[int, Pass]], zone: Zon
     if not kept:
         return ids
     rows = [_pass_row(pk, p, valid, zone) for _i, pk, p, valid in kept]
-    statement = _PASSES.insert().returning(_PASSES.c.id, sort_by_parameter_order=True)
-    new_ids = [int(pass_id) for pass_id in session.execute(statement, rows).scalars()]
+    new_ids = _insert_passes(session, rows)
     increments = rollup_writes.RollupIncrements()
     links = []
     estimates = []
@@ -128,16 +127,60 @@ def store_passes(session: Session, passes: Sequence[tuple[int, Pass]], zone: Zon
     return ids
 
 
+_INSERT_PASSES = _PASSES.insert().returning(_PASSES.c.id, sort_by_parameter_order=True)
+_INSERT_PASSES_SQLITE = _PASSES.insert().returning(_PASSES.c.id)
+
+
+def _insert_passes(session: Session, rows: list[dict]) -> list[int]:
+    """Insert the pass rows; their ids, in the order of ``rows``.
+
+    PostgreSQL inserts them all with one statement that returns the ids in parameter order.
+    SQLAlchemy cannot do that on SQLite (no sentinel it trusts there), and would insert one row
+    per statement. But ``passes.id`` is SQLite's rowid (``INTEGER PRIMARY KEY``, no
+    ``AUTOINCREMENT``): a multi-row insert gives its rows increasing ids in ``VALUES`` order, the
+    ids one-row inserts would have given them, so the ids returned, sorted, are those of the rows
+    in order. (The returned order itself is not guaranteed on SQLite.)
+    """
+    if session.get_bind().dialect.name != "sqlite":
+        return [int(pass_id) for pass_id in session.execute(_INSERT_PASSES, rows).scalars()]
+    ids = sorted(int(pass_id) for pass_id in session.execute(_INSERT_PASSES_SQLITE, rows).scalars())
+    if len(ids) != len(rows) or (ids and ids[-1] - ids[0] != len(ids) - 1):
+        raise RuntimeError(f"{len(rows)} passes inserted, ids not consecutive: {ids[:3]}…")
+    return ids
+
+
 def _pass_row(vehicle_pk: int, p: Pass, valid: Sequence[EstimateRecord], zone: ZoneInfo) -> dict:
-    mus = np.array([r.mu for r in valid])
+    mus = [r.mu for r in valid]
+    entered = _utc(p.entered_ns)
     return {
         "vehicle_pk": vehicle_pk, "segment_id": p.segment_id, "direction": p.direction,
-        "entered_at": _utc(p.entered_ns), "left_at": _utc(p.left_ns), "local_day": _utc(p.entered_ns).astimezone(zone).date(),
-        "n_obs": len(valid), "mu_median": float(np.median(mus)), "mu_min": float(mus.min()),
-        "mu_model": _finite_or_none(p.median("model")), "mu_direct": _finite_or_none(p.median("direct")),
-        "mu_mm": _finite_or_none(p.median("mm")), "confidence": float(np.mean([r.confidence for r in valid])),
+        "entered_at": entered, "left_at": _utc(p.left_ns), "local_day": entered.astimezone(zone).date(),
+        "n_obs": len(valid), "mu_median": _median(mus), "mu_min": float(np.min(mus)),
+        "mu_model": _finite_or_none(_estimator_median(p, "model")), "mu_direct": _finite_or_none(_estimator_median(p, "direct")),
+        "mu_mm": _finite_or_none(_estimator_median(p, "mm")), "confidence": float(np.mean([r.confidence for r in valid])),
         "speed_mps": float(np.nanmean([r.speed_mps for r in valid])), "calibration_id": valid[0].calibration_id,
     }
+
+
+def _estimator_median(p: Pass, name: str) -> float:
+    """``p.median(name)``: the median of the pass's finite estimates of one estimator (NaN: none)."""
+    finite = [v for r in p.records if math.isfinite(v := r.per_estimator.get(name, math.nan))]
+    return _median(finite) if finite else math.nan
+
+
+def _median(values: list) -> float:
+    """``float(np.median(values))`` of finite floats (at least one), computed the same way.
+
+    np.median takes the middle value, or the mean of the middle two, that is their sum halved:
+    the same arithmetic on the same two doubles here. Sorting puts equal values together, and
+    equal doubles are the same bits, except 0.0 and -0.0, whose order a partition and a sort may
+    not share: values with a zero (and any that are not doubles) go to np.median itself.
+    """
+    if not all(type(v) is float or type(v) is np.float64 for v in values) or 0.0 in values:
+        return float(np.median(values))
+    ordered = sorted(values)
+    half = len(ordered) // 2
+    return float(ordered[half]) if len(ordered) % 2 else float((ordered[half - 1] + ordered[half]) / 2)
 
 
 def _finite_or_none(value: float) -> float | None:

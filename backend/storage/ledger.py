@@ -22,6 +22,7 @@ from sqlalchemy import bindparam, delete, select, tuple_, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
+from backend.storage.key_sets import key_join, key_params
 from backend.storage.models import FrameLedgerEntry, FrameLedgerRange, Vehicle
 
 
@@ -49,22 +50,41 @@ def _insert(session: Session):  # type: ignore[no-untyped-def]
     return postgresql.insert if session.get_bind().dialect.name == "postgresql" else sqlite.insert
 
 
-_CLAIMS: dict[str, object] = {}  # per dialect: the claim statement, built once (it runs per vehicle per batch)
+_ENTRIES = FrameLedgerEntry.__table__
+_RANGES = FrameLedgerRange.__table__
+_KEY_KINDS = ("int", "str", "int")  # vehicle_pk, boot_id, seq
+_BOOT_KINDS = ("int", "str")  # vehicle_pk, boot_id
 
 
-def _claim_statement(session: Session):  # type: ignore[no-untyped-def]
-    dialect = session.get_bind().dialect.name
-    statement = _CLAIMS.get(dialect)
-    if statement is None:
-        statement = _CLAIMS[dialect] = (
-            _insert(session)(FrameLedgerEntry)
+class _Statements:
+    """The ledger's per-batch statements on one dialect, built once (each keeps its compiled form
+    in SQLAlchemy's cache; the keys are bound as one value, ``key_sets``)."""
+
+    def __init__(self, dialect: str) -> None:
+        E, R = _ENTRIES.c, _RANGES.c
+        # Core, not the ORM entity: the ORM's bulk insert would add per-row bookkeeping.
+        self.claim = (
+            (postgresql.insert if dialect == "postgresql" else sqlite.insert)(_ENTRIES)
             .on_conflict_do_nothing(index_elements=["vehicle_pk", "boot_id", "seq"])
-            .returning(FrameLedgerEntry.vehicle_pk, FrameLedgerEntry.boot_id, FrameLedgerEntry.seq)
+            .returning(E.vehicle_pk, E.boot_id, E.seq)
         )
-    return statement
+        self.digests = select(E.vehicle_pk, E.boot_id, E.seq, E.digest).select_from(
+            key_join(dialect, _ENTRIES, (E.vehicle_pk, E.boot_id, E.seq), _KEY_KINDS))
+        self.ranges = select(R.vehicle_pk, R.boot_id, R.seq_first, R.seq_last).select_from(
+            key_join(dialect, _RANGES, (R.vehicle_pk, R.boot_id), _BOOT_KINDS))
 
 
-_RANGES_OF_BOOTS = select(FrameLedgerRange.vehicle_pk, FrameLedgerRange.boot_id, FrameLedgerRange.seq_first, FrameLedgerRange.seq_last)
+_STATEMENTS: dict[str, _Statements] = {}
+
+
+def _statements(session: Session) -> tuple[str, _Statements]:
+    dialect = session.get_bind().dialect.name
+    statements = _STATEMENTS.get(dialect)
+    if statements is None:
+        statements = _STATEMENTS[dialect] = _Statements(dialect)
+    return dialect, statements
+
+
 _IN_CHUNK = 300  # keys per IN list (3 columns a key: inside SQLite's bound-parameter limit)
 
 Key = tuple[int, str, int]  # vehicle_pk, boot_id, seq
@@ -88,7 +108,7 @@ def claim_many(session: Session, frames: dict[int, Sequence[FrameRef]], now: dt.
             for key, ref in unique.items()]
     claimed: set[Key] = set()
     if rows:
-        claimed = {(row.vehicle_pk, row.boot_id, row.seq) for row in session.execute(_claim_statement(session), rows)}
+        claimed = {(row.vehicle_pk, row.boot_id, row.seq) for row in session.execute(_statements(session)[1].claim, rows)}
     compacted = _compacted(session, sorted(claimed))
     if compacted:
         # Seen long ago: its entry was folded into a range; the new entry goes again.
@@ -194,24 +214,22 @@ def _reclaim(session: Session, refs: Sequence[tuple[Key, FrameRef]]) -> set[Key]
 
 
 def _stored_digests(session: Session, keys: Sequence[Key]) -> dict[Key, bytes]:
-    E = FrameLedgerEntry
-    out: dict[Key, bytes] = {}
-    for chunk in _chunks(keys):
-        rows = session.execute(select(E.vehicle_pk, E.boot_id, E.seq, E.digest).where(tuple_(E.vehicle_pk, E.boot_id, E.seq).in_(chunk)))
-        out.update({(row.vehicle_pk, row.boot_id, row.seq): row.digest for row in rows})
-    return out
+    if not keys:
+        return {}
+    dialect, statements = _statements(session)
+    rows = session.execute(statements.digests, key_params(dialect, keys, _KEY_KINDS))
+    return {(row.vehicle_pk, row.boot_id, row.seq): row.digest for row in rows}
 
 
 def _compacted(session: Session, keys: Sequence[Key]) -> set[Key]:
     """Which of these frames fall in a compacted range (seen long ago)."""
     if not keys:
         return set()
-    R = FrameLedgerRange
     boots = sorted({(pk, boot_id) for pk, boot_id, _ in keys})
+    dialect, statements = _statements(session)
     ranges: dict[tuple[int, str], list[tuple[int, int]]] = {}
-    for chunk in _chunks(boots):
-        for row in session.execute(_RANGES_OF_BOOTS.where(tuple_(R.vehicle_pk, R.boot_id).in_(chunk))):
-            ranges.setdefault((row.vehicle_pk, row.boot_id), []).append((row.seq_first, row.seq_last))
+    for row in session.execute(statements.ranges, key_params(dialect, boots, _BOOT_KINDS)):
+        ranges.setdefault((row.vehicle_pk, row.boot_id), []).append((row.seq_first, row.seq_last))
     if not ranges:
         return set()
     return {key for key in keys for first, last in ranges.get(key[:2], ()) if first <= key[2] <= last}

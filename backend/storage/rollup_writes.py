@@ -25,16 +25,16 @@ from zoneinfo import ZoneInfo
 
 import numpy as np
 import numpy.typing as npt
-from sqlalchemy import Row, String, and_, bindparam, func, select, text, tuple_, update
+from sqlalchemy import Row, String, and_, bindparam, func, select, text, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
 from backend.storage import histogram, hour_stats, rollup_cumulative
+from backend.storage.key_sets import key_join, key_params
 from backend.storage.models import Pass as PassRow, SegmentCumulativeRollup, SegmentDayRollup
 
 HourKey = tuple[str, dt.date, int, str]  # segment_id, local_day, hour, direction
 DayKey = tuple[str, dt.date, str]  # segment_id, local_day, direction
-_IN_CHUNK = 400  # keys per IN list: well inside SQLite's bound-parameter limit with 4 columns a key
 
 
 @dataclass
@@ -91,32 +91,51 @@ def write(session: Session, increments: RollupIncrements, low_threshold: float, 
     _add_running_sums(session, cumulative, low_threshold)
 
 
-def _insert(session: Session):  # type: ignore[no-untyped-def]
-    return postgresql.insert if session.get_bind().dialect.name == "postgresql" else sqlite.insert
+_DAY_KINDS = ("str", "date", "str")  # segment_id, local_day, direction
+_SEGMENT_DAY_KINDS = ("str", "date", "datetime", "datetime")  # segment_id, local_day; entered_at from, to
+_PAIR_KINDS = ("str", "str")  # segment_id, direction
 
 
-def _chunks(keys: Sequence, size: int = _IN_CHUNK):  # type: ignore[no-untyped-def]
-    for start in range(0, len(keys), size):
-        yield keys[start:start + size]
+class _Statements:
+    """The reads of a batch on one dialect, built once (compiled once; the keys bound as one value, ``key_sets``)."""
+
+    def __init__(self, dialect: str) -> None:
+        postgres = dialect == "postgresql"
+        c = _DAY.c
+        key_columns = (c.segment_id, c.local_day, c.direction)
+        # Locked in key order, Python's (code points), hence ``COLLATE "C"`` on the text columns:
+        # two workers lock the rows they share in the same order and cannot wait on each other.
+        order = [k.collate("C") if postgres and isinstance(k.type, String) else k for k in key_columns]
+        days = (select(c.segment_id, c.local_day, c.direction, c.n_obs, c.n_passes, c.mu_min, c.mu_p10, c.low_hours,
+                       c.mu_hist, c.hour_stats)
+                .select_from(key_join(dialect, _DAY, key_columns, _DAY_KINDS)).order_by(*order))
+        self.days = days.with_for_update(of=_DAY) if postgres else days
+        # The passes of a segment × local day; the bounds on entered_at (its local day of entry
+        # lies within them) let the lookup use the index on (segment_id, entered_at).
+        self.passes = (select(PassRow.segment_id, PassRow.local_day, PassRow.direction, PassRow.vehicle_pk, PassRow.left_at)
+                       .select_from(key_join(dialect, _PASSES, (_PASSES.c.segment_id, _PASSES.c.local_day), _SEGMENT_DAY_KINDS,
+                                             within=_PASSES.c.entered_at)))
+        k = _CUM.c
+        self.later = (select(k.segment_id, k.direction, k.local_day, k.low_threshold, k.mu_hist)
+                      .select_from(key_join(dialect, _CUM, (k.segment_id, k.direction), _PAIR_KINDS))
+                      .where(k.local_day >= bindparam("first")))
+        before = (select(k.segment_id, k.direction, func.max(k.local_day).label("local_day"))
+                  .select_from(key_join(dialect, _CUM, (k.segment_id, k.direction), _PAIR_KINDS))
+                  .where(k.local_day < bindparam("day")).group_by(k.segment_id, k.direction).subquery())
+        self.latest = select(k.segment_id, k.direction, k.days_observed, k.days_low, k.low_threshold, k.mu_hist).join(
+            before, and_(k.segment_id == before.c.segment_id, k.direction == before.c.direction, k.local_day == before.c.local_day))
+        self.insert_day = (postgresql.insert if postgres else sqlite.insert)(_DAY).on_conflict_do_nothing()
 
 
-def _locked_rows(session: Session, columns: Sequence, key_columns: Sequence, keys: Sequence[tuple]) -> list:
-    """Rows whose key is in ``keys`` (sorted), locked in key order on PostgreSQL.
+_STATEMENTS: dict[str, _Statements] = {}
 
-    The order is Python's (code points) in every chunk and across chunks, hence ``COLLATE "C"``
-    on the text columns: under the database's own collation a chunk would lock in another order
-    than the next chunk follows, and two workers could then wait on each other.
-    """
-    table = key_columns[0].table
-    postgres = session.get_bind().dialect.name == "postgresql"
-    order = [c.collate("C") if postgres and isinstance(c.type, String) else c for c in key_columns]
-    out = []
-    for chunk in _chunks(keys):
-        query = select(*columns).where(tuple_(*key_columns).in_(chunk)).order_by(*order)
-        if postgres:
-            query = query.with_for_update(of=table)
-        out.extend(session.execute(query).all())
-    return out
+
+def _statements(session: Session) -> tuple[str, _Statements]:
+    dialect = session.get_bind().dialect.name
+    statements = _STATEMENTS.get(dialect)
+    if statements is None:
+        statements = _STATEMENTS[dialect] = _Statements(dialect)
+    return dialect, statements
 
 
 def _empty_hist() -> bytes:
@@ -124,6 +143,8 @@ def _empty_hist() -> bytes:
 
 
 _DAY = SegmentDayRollup.__table__
+_DAY_SPAN = dt.timedelta(days=1)
+_PASSES = PassRow.__table__
 _DAY_UPDATE = (
     update(_DAY)
     .where(_DAY.c.segment_id == bindparam("k_segment"), _DAY.c.local_day == bindparam("k_day"), _DAY.c.direction == bindparam("k_direction"))
@@ -146,40 +167,70 @@ class _DayChange:
 def _add_days(session: Session, increments: dict[DayKey, Increment], hour_increments: dict[HourKey, Increment],
               low_threshold: float, zone: ZoneInfo, now: dt.datetime) -> dict[DayKey, _DayChange]:
     keys = sorted(increments)
-    session.execute(_insert(session)(_DAY).on_conflict_do_nothing(), [
+    dialect, statements = _statements(session)
+    session.execute(statements.insert_day, [
         {"segment_id": s, "local_day": d, "direction": r, "n_obs": 0, "n_passes": 0, "n_vehicles": 0, "mu_min": math.inf,
          "mu_p10": 0.0, "mu_median": 0.0, "low_hours": 0, "mu_hist": _empty_hist(), "updated_at": now,
          "observed_hours": 0, "hour_stats": hour_stats.EMPTY}
         for s, d, r in keys
     ])
-    c = _DAY.c
-    rows = _locked_rows(session, (c.segment_id, c.local_day, c.direction, c.n_obs, c.n_passes, c.mu_min, c.mu_p10, c.low_hours,
-                                  c.mu_hist, c.hour_stats), (c.segment_id, c.local_day, c.direction), keys)
+    # The rows, locked in key order on PostgreSQL (before they are changed).
+    rows = session.execute(statements.days, key_params(dialect, keys, _DAY_KINDS)).all()
     vehicles = _vehicles_of_days(session, keys, zone)
     hours_of_day: dict[DayKey, dict[int, Increment]] = defaultdict(dict)
     for (segment_id, day, hour, direction), add in hour_increments.items():
         hours_of_day[(segment_id, day, direction)][hour] = add
+    if len(rows) != len(keys):
+        raise RuntimeError(f"{len(keys) - len(rows)} day rollup rows vanished while being updated")
+    row_keys = [(row.segment_id, row.local_day, row.direction) for row in rows]
+    adds = [increments[key] for key in row_keys]
+    # All rows at once: stored histograms plus the batch's, their p10 and median, their encoding.
+    merged = rollup_cumulative.decode_many([row.mu_hist for row in rows]) + np.stack([add.counts for add in adds])
+    p10s = _quantiles(merged, 0.1)
+    medians = _quantiles(merged, 0.5)
+    encoded = merged.astype(np.dtype("<u4"))  # histogram.encode of each row
     updates = []
     changes: dict[DayKey, _DayChange] = {}
-    for row in rows:
-        key = (row.segment_id, row.local_day, row.direction)
-        add = increments[key]
-        merged = histogram.decode(row.mu_hist).astype(np.int64) + add.counts
+    for i, (row, key, add) in enumerate(zip(rows, row_keys, adds)):
         new_day = row.n_obs == 0  # created empty just now
         was_low = not new_day and row.mu_p10 < low_threshold
-        p10 = histogram.quantile(merged, 0.1)
+        p10 = p10s[i]
         stats_value, observed, low_hours = _merge_hours(row.hour_stats, int(row.low_hours), hours_of_day.get(key, {}), low_threshold)
         updates.append({"k_segment": key[0], "k_day": key[1], "k_direction": key[2],
                         "v_n_obs": row.n_obs + add.n_obs, "v_n_passes": row.n_passes + add.n_passes,
                         "v_n_vehicles": vehicles.get(key, 0), "v_mu_min": min(row.mu_min, add.mu_min),
-                        "v_mu_p10": p10, "v_mu_median": histogram.quantile(merged, 0.5), "v_low_hours": low_hours,
-                        "v_mu_hist": histogram.encode(merged), "v_updated_at": now,
+                        "v_mu_p10": p10, "v_mu_median": medians[i], "v_low_hours": low_hours,
+                        "v_mu_hist": encoded[i].tobytes(), "v_updated_at": now,
                         "v_observed_hours": observed, "v_hour_stats": stats_value})
         changes[key] = _DayChange(add.counts, new_day, int(p10 < low_threshold) - int(was_low))
-    if len(updates) != len(keys):
-        raise RuntimeError(f"{len(keys) - len(updates)} day rollup rows vanished while being updated")
     session.execute(_DAY_UPDATE, updates)
     return changes
+
+
+_LOG_EDGES = [np.log(edge) for edge in histogram.EDGES]  # as histogram.quantile computes them (scalar np.log)
+
+
+def _quantiles(counts: npt.NDArray[np.int64], q: float) -> list[float]:
+    """:func:`histogram.quantile` of each row of ``counts`` (n, N_BINS), the same floats: the
+    same steps on whole rows, with the bin edges' logarithms and the final ``np.exp`` taken one
+    value at a time as there (so that no vectorised transcendental can round differently)."""
+    cumulative = np.cumsum(counts, axis=1, dtype=np.float64)
+    total = cumulative[:, -1]
+    target = q * total
+    b = np.minimum((cumulative >= target[:, None]).argmax(axis=1), histogram.N_BINS - 1)
+    rows = np.arange(counts.shape[0])
+    below = np.where(b > 0, cumulative[rows, np.maximum(b - 1, 0)], 0.0)
+    in_bin = counts[rows, b]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        fraction = np.clip(np.where(in_bin != 0, (target - below) / np.where(in_bin != 0, in_bin, 1), 0.0), 0.0, 1.0)
+    out = []
+    for i, bin_ in enumerate(b.tolist()):
+        if total[i] == 0:
+            out.append(math.nan)
+            continue
+        log_lo, log_hi = _LOG_EDGES[bin_], _LOG_EDGES[bin_ + 1]
+        out.append(float(np.exp(log_lo + fraction[i] * (log_hi - log_lo))))
+    return out
 
 
 def _merge_hours(stored: bytes | None, low_hours: int, adds: dict[int, Increment],
@@ -209,10 +260,14 @@ def _vehicles_of_days(session: Session, keys: Sequence[DayKey], zone: ZoneInfo) 
     days = {(s, d) for s, d, _ in keys}
     pairs = sorted(days | {(s, d - dt.timedelta(days=1)) for s, d in days})  # a pass entered the day before may end on the day
     seen: dict[DayKey, set[int]] = defaultdict(set)
-    for chunk in _chunks(pairs):
-        query = (select(PassRow.segment_id, PassRow.local_day, PassRow.direction, PassRow.vehicle_pk, PassRow.left_at)
-                 .where(tuple_(PassRow.segment_id, PassRow.local_day).in_(chunk)))
-        for segment_id, first, direction, vehicle, left_at in session.execute(query):
+    dialect, statements = _statements(session)
+    # A pass entered on local day d entered between UTC midnight before d - 1 and after d + 1, whatever the zone.
+    bounds = {day: (dt.datetime.combine(day - _DAY_SPAN, dt.time(), dt.UTC), dt.datetime.combine(day + 2 * _DAY_SPAN, dt.time(), dt.UTC))
+              for day in {d for _, d in pairs}}
+    if pairs:
+        lookups = [(segment_id, day, *bounds[day]) for segment_id, day in pairs]
+        for segment_id, first, direction, vehicle, left_at in session.execute(statements.passes,
+                                                                              key_params(dialect, lookups, _SEGMENT_DAY_KINDS)):
             left = (left_at if left_at.tzinfo is not None else left_at.replace(tzinfo=dt.UTC)).astimezone(zone).date()
             day = first
             while day <= left:
@@ -246,13 +301,10 @@ def _add_running_sums(session: Session, changes: dict[DayKey, _DayChange], low_t
     pairs = sorted(per_pair)
     _lock_pairs(session, pairs)
     first = min(day for days in per_pair.values() for day in days)
-    c = _CUM.c
+    dialect, statements = _statements(session)
     later: dict[tuple[str, str], list] = defaultdict(list)
-    for chunk in _chunks(pairs):
-        query = select(c.segment_id, c.direction, c.local_day, c.low_threshold, c.mu_hist).where(
-            tuple_(c.segment_id, c.direction).in_(chunk), c.local_day >= first)
-        for row in session.execute(query):
-            later[(row.segment_id, row.direction)].append(row)
+    for row in session.execute(statements.later, {**key_params(dialect, pairs, _PAIR_KINDS), "first": first}):
+        later[(row.segment_id, row.direction)].append(row)
     fast = []
     appended: list[tuple[str, str, dt.date]] = []  # a new day after every row of its pair
     slow: list[tuple[str, str]] = []
@@ -290,19 +342,14 @@ def _append_days(session: Session, appended: Sequence[tuple[str, str, dt.date]],
     the day's counts, read for the lot and inserted with one statement, as
     :func:`rollup_cumulative.add_day` would one by one. Returns the pairs it left to
     ``add_day``: the latest row was counted with another threshold (``add_day`` rebuilds)."""
-    c = _CUM.c
     latest: dict[tuple[str, str], Row] = {}
     by_day: dict[dt.date, list[tuple[str, str]]] = defaultdict(list)
     for segment_id, direction, day in appended:
         by_day[day].append((segment_id, direction))
+    dialect, statements = _statements(session)
     for day, day_pairs in by_day.items():
-        for chunk in _chunks(day_pairs):
-            before = (select(c.segment_id, c.direction, func.max(c.local_day).label("local_day"))
-                      .where(tuple_(c.segment_id, c.direction).in_(chunk), c.local_day < day)
-                      .group_by(c.segment_id, c.direction).subquery())
-            query = select(c.segment_id, c.direction, c.days_observed, c.days_low, c.low_threshold, c.mu_hist).join(
-                before, and_(c.segment_id == before.c.segment_id, c.direction == before.c.direction, c.local_day == before.c.local_day))
-            latest.update(((row.segment_id, row.direction), row) for row in session.execute(query))
+        rows = session.execute(statements.latest, {**key_params(dialect, day_pairs, _PAIR_KINDS), "day": day})
+        latest.update(((row.segment_id, row.direction), row) for row in rows)
     rows, left = [], []
     for segment_id, direction, day in appended:
         previous = latest.get((segment_id, direction))

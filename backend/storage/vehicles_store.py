@@ -106,8 +106,14 @@ def refresh_frames_missing_many(session: Session, pks: Sequence[int]) -> None:
     """:func:`refresh_frames_missing` of several vehicles, in one statement run over them."""
     if pks:
         dialect = session.get_bind().dialect.name
-        statement = update(_VEHICLES).where(_VEHICLES.c.id == bindparam("k_id")).values(frames_missing=frames_missing_of(dialect, _VEHICLES.c.id))
+        statement = _REFRESH_MISSING.get(dialect)
+        if statement is None:
+            statement = _REFRESH_MISSING[dialect] = (update(_VEHICLES).where(_VEHICLES.c.id == bindparam("k_id"))
+                                                     .values(frames_missing=frames_missing_of(dialect, _VEHICLES.c.id)))
         session.execute(statement, [{"k_id": pk} for pk in pks])
+
+
+_REFRESH_MISSING: dict[str, Any] = {}  # per dialect, built once
 
 
 @dataclass(frozen=True, slots=True)
@@ -172,14 +178,23 @@ def note_boots(session: Session, boots: Sequence[tuple[int, str, int, int]], now
     """
     if not boots:
         return
-    postgres = session.get_bind().dialect.name == "postgresql"
-    statement = (postgresql.insert if postgres else sqlite.insert)(VehicleBoot)
-    greatest = func.greatest if postgres else func.max  # SQLite: the two-argument (scalar) max
-    session.execute(statement.on_conflict_do_update(
-        index_elements=["vehicle_pk", "boot_id"],
-        set_={"max_seq": greatest(VehicleBoot.max_seq, statement.excluded.max_seq),
-              "frames_seen": VehicleBoot.frames_seen + statement.excluded.frames_seen},
-    ), [{"vehicle_pk": pk, "boot_id": boot_id, "first_seen_at": now, "max_seq": top, "frames_seen": n} for pk, boot_id, top, n in boots])
+    dialect = session.get_bind().dialect.name
+    statement = _NOTE_BOOTS.get(dialect)
+    if statement is None:  # built once per dialect; Core, not the ORM entity (no per-row bookkeeping)
+        postgres = dialect == "postgresql"
+        insert = (postgresql.insert if postgres else sqlite.insert)(_BOOTS)
+        greatest = func.greatest if postgres else func.max  # SQLite: the two-argument (scalar) max
+        statement = _NOTE_BOOTS[dialect] = insert.on_conflict_do_update(
+            index_elements=["vehicle_pk", "boot_id"],
+            set_={"max_seq": greatest(_BOOTS.c.max_seq, insert.excluded.max_seq),
+                  "frames_seen": _BOOTS.c.frames_seen + insert.excluded.frames_seen},
+        )
+    session.execute(statement, [{"vehicle_pk": pk, "boot_id": boot_id, "first_seen_at": now, "max_seq": top, "frames_seen": n}
+                                for pk, boot_id, top, n in boots])
+
+
+_BOOTS = VehicleBoot.__table__
+_NOTE_BOOTS: dict[str, Any] = {}
 
 
 def plausible_seqs(session: Session, pk: int, seqs: Sequence[tuple[str, int]]) -> list[tuple[str, int]]:
