@@ -131,6 +131,13 @@ def _fused(time_s: float, names: list[str], x: list[float], sigma: list[float], 
     return FusedEstimate(time_s, mu, confidence, band_of(mu), used, own)
 
 
+def sigma_of(confidence: float) -> float:
+    """The fused σ of ln μ behind ``confidence`` (the inverse of its formula); NaN outside (0, 1)."""
+    if not 0.0 < confidence < 1.0:
+        return math.nan
+    return HALF_CONFIDENCE_SIGMA * math.sqrt(1.0 / confidence - 1.0)
+
+
 def _left_to_right_sum(values: list[float]) -> float:
     """``values`` added in order from 0.0 (not ``sum()``: Python 3.12 compensates its float sums)."""
     out = 0.0

@@ -9,6 +9,10 @@ than a 200 m scoring segment), the long-window value is a mix of both sides. By 
 is fused the shortest-window estimators have already seen the window's far end, so their fused
 values over its two halves tell how large a change it straddles, and the long-window values are
 trusted less by as much (:meth:`VehicleEstimators.contributions`; docs/estimators/fusion.md).
+Where the shortest windows just before and just after the fused second differ significantly (a
+step), the centred shortest windows are replaced by those of the side the second lies on
+(:meth:`VehicleEstimators._one_sided`): at a patch edge a centred window holds up to half of
+the other side.
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ from operator import attrgetter, itemgetter
 from estimator.estimation.base import Estimator, Indication, SampleBlock
 from estimator.estimation.calibration_set import CalibrationSet
 from estimator.estimation.curvature import CurvatureTrack
-from estimator.estimation.fusion import Contribution, FusedEstimate, fuse
+from estimator.estimation.fusion import Contribution, FusedEstimate, fuse, sigma_of
 from estimator.estimation.history import NearestHistory
 from estimator.vehicles.params import VehicleParams
 
@@ -29,6 +33,8 @@ HISTORY = 24  # indications kept per estimator, seconds
 #: Abstention reason of an estimator that needs a channel the sensor-health checks took out.
 SENSOR_HEALTH = "sensor_health"
 MATCH_TOLERANCE_S = 0.75
+#: How many σ apart the two halves' fused ln μ must be to count as a step (a two-sided 2σ test).
+STEP_SIGMAS = 2.0
 
 EstimatorFactory = Callable[[VehicleParams, object], Estimator]
 _TIME_OF = attrgetter("time_s")
@@ -116,7 +122,11 @@ class VehicleEstimators:
         fused = []
         while self._next_s <= end - self._lag + 1e-6:
             when = self._next_s
-            fused.append(fuse(when, self.contributions(when)))
+            centred, used = self._contributions(when)
+            estimate = fuse(when, used)
+            if used is not centred:  # each estimator's own value stays its centred window's
+                estimate = replace(estimate, per_estimator={name: c.mu for name, c in centred.items()})
+            fused.append(estimate)
             self._next_s += 1.0
         return fused
 
@@ -125,7 +135,7 @@ class VehicleEstimators:
         return math.nan if nearest is None else nearest[1]
 
     def contributions(self, when: float) -> dict[str, Contribution]:
-        """Every estimator's contribution to the fused estimate at ``when`` [s].
+        """Every estimator's contribution to the fused estimate at ``when`` [s] (centred windows).
 
         A window longer than the shortest straddles ``when ± (window − shortest) / 2``: the
         shortest-window estimators' fused values centred there cover its two halves. Where they
@@ -135,7 +145,12 @@ class VehicleEstimators:
         runs), at a leaf patch's edge up to ln(0.45 / 0.02) ≈ 3. Both halves are known when
         ``when`` is fused: the shortest windows' latest centre is ``when + (longest − shortest) / 2``.
         """
+        return self._contributions(when)[0]
+
+    def _contributions(self, when: float) -> tuple[dict[str, Contribution], dict[str, Contribution]]:
+        """(:meth:`contributions`, what is fused: the same, or one side's short windows at a step)."""
         out = {name: self._contribution(name, when) for name in self._estimators}
+        short: dict[float, tuple[float, float]] = {}  # the shortest windows' fused ln μ and its σ, by time offset
         steps: dict[float, float] = {}  # by half-offset: windows of equal length share theirs
         for name, window in self._windows.items():
             contribution = out[name]
@@ -143,18 +158,48 @@ class VehicleEstimators:
                 continue
             offset = 0.5 * (window - self._shortest)
             if offset not in steps:
-                steps[offset] = abs(self._short_ln_mu(when + offset) - self._short_ln_mu(when - offset))
+                steps[offset] = abs(self._short_fused(when, offset, short)[0] - self._short_fused(when, -offset, short)[0])
             step = steps[offset]
             if step > 0:  # NaN (a half without a short-window value) leaves the σ as it is
                 # sigma_ln / √quality is what fusion uses: widen that by the step
                 widened = math.sqrt(contribution.sigma_ln**2 + min(contribution.quality, 1.0) * step * step)
                 out[name] = Contribution(contribution.mu, contribution.quality, widened)
-        return out
+        return out, self._one_sided(when, out, short)
 
-    def _short_ln_mu(self, when: float) -> float:
-        """ln of the shortest-window estimators' fused μ centred at ``when`` (NaN: none)."""
-        mu = fuse(when, {name: self._contribution(name, when) for name in self._short}).mu
-        return math.log(mu) if mu > 0 else math.nan
+    def _one_sided(self, when: float, out: dict[str, Contribution], short: dict[float, tuple[float, float]]) -> dict[str, Contribution]:
+        """At a step in μ, the shortest windows on the side of it ``when`` lies on, instead of the centred ones.
+
+        The shortest windows centred at ``when ∓ h`` (h = half the shortest window) cover the
+        ``shortest`` seconds just before and just after ``when``, and do not overlap. Where their
+        fused ln μ differ by more than :data:`STEP_SIGMAS` of their combined σ, a step lies
+        between them, and a window centred at ``when`` mixes both sides (at a patch edge, by
+        up to half). The centred shortest windows' own fused value says which side holds more of
+        it, and so on which side of the step ``when`` lies: that side's windows describe the rail
+        at ``when``; the centred ones are replaced by them. On uniform rail (no significant
+        step) nothing changes. Both sides are known when ``when`` is fused when the longest
+        window is at least twice the shortest (the shortest windows' latest centre is then
+        ``when + h`` or later); otherwise the rule is off. docs/estimators/fusion.md, "One side
+        of a step".
+        """
+        h = 0.5 * self._shortest
+        if not self._shortest <= self._lag:
+            return out
+        (left, s_left), (right, s_right) = self._short_fused(when, -h, short), self._short_fused(when, h, short)
+        centre = fuse(when, {name: out[name] for name in self._short})
+        if not (math.isfinite(left) and math.isfinite(right) and math.isfinite(s_left) and math.isfinite(s_right) and centre.mu > 0):
+            return out
+        if (right - left) ** 2 <= STEP_SIGMAS**2 * (s_left**2 + s_right**2):
+            return out
+        c = math.log(centre.mu)
+        side = when + h if abs(c - right) < abs(c - left) else when - h
+        return out | {name: self._contribution(name, side) for name in self._short}
+
+    def _short_fused(self, when: float, offset: float, cache: dict[float, tuple[float, float]]) -> tuple[float, float]:
+        """(ln μ, σ of ln μ) of the shortest-window estimators fused at ``when + offset`` (NaN: none)."""
+        if offset not in cache:
+            estimate = fuse(when + offset, {name: self._contribution(name, when + offset) for name in self._short})
+            cache[offset] = (math.log(estimate.mu), sigma_of(estimate.confidence)) if estimate.mu > 0 else (math.nan, math.nan)
+        return cache[offset]
 
     def _contribution(self, name: str, when: float) -> Contribution:
         history = self._history[name]

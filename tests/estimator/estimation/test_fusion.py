@@ -3,7 +3,7 @@ import math
 import pytest
 
 from estimator.estimation.bands import band_of
-from estimator.estimation.fusion import Contribution, fuse
+from estimator.estimation.fusion import Contribution, fuse, sigma_of
 
 
 @pytest.mark.parametrize(
@@ -163,3 +163,9 @@ def test_both_paths_give_the_array_fusion_bit_for_bit(n: int) -> None:
         fast, slow = fuse(1.0, case), _reference_fuse(1.0, case)
         assert fast.used == slow.used and fast.band == slow.band and fast.per_estimator.keys() == slow.per_estimator.keys()
         assert _same(fast.mu, slow.mu) and _same(fast.confidence, slow.confidence), (case, fast, slow)
+
+
+def test_sigma_of_inverts_the_confidence() -> None:
+    assert sigma_of(fuse(0.0, {"a": Contribution(0.1, 1.0, 0.3)}).confidence) == pytest.approx(0.3, rel=1e-12)
+    assert sigma_of(fuse(0.0, {"a": Contribution(0.1, 0.25, 0.3)}).confidence) == pytest.approx(0.6, rel=1e-12)
+    assert all(math.isnan(sigma_of(c)) for c in (0.0, 1.0, -0.5, math.nan))

@@ -219,3 +219,41 @@ def test_a_long_window_across_a_change_of_mu_is_trusted_less() -> None:
     for when, value in ((20.0, 0.4), (45.0, 0.04)):
         same = fuse(when, {"fast": Contribution(value, 1.0, 0.3), "slow": Contribution(value, 1.0, 0.1)})
         assert fused[when].mu == pytest.approx(same.mu, rel=1e-12) and fused[when].confidence == pytest.approx(same.confidence)
+
+
+def _step_vehicle(before: float, after: float) -> dict[float, object]:
+    """A 4 s and a 10 s window estimator over μ ``before`` until 30 s, ``after`` from then on; fused by time."""
+    table = CalibrationTable(np.array([40.0]), np.array([0.04, 0.4]), np.array([[1.0, 2.0]]))
+    calibration = CalibrationSet("mbv1", {"fast": EstimatorCalibration(table, 0.3, 100), "slow": EstimatorCalibration(table, 0.1, 100)})
+    specs_ = (EstimatorSpec("fast", lambda v, t: WindowMeanEstimator(v, t, 4), 4.0),
+              EstimatorSpec("slow", lambda v, t: WindowMeanEstimator(v, t, 10), 10.0))
+    vehicle = VehicleEstimators(VEHICLE_CLASSES["mbv1"], calibration, specs_)
+    mu = [before] * 30 + [after] * 30
+    return {f.time_s: f for k, m in enumerate(mu) for f in vehicle.push(SampleBlock(float(k), 100.0, 40.0, {"mu": np.full(100, m)}))}
+
+
+def test_at_a_step_the_short_windows_on_the_side_of_the_fused_second_are_used() -> None:
+    # μ 0.4 → 0.04 at 30 s. At 31 s the centred 4 s window (29–33 s) holds 1 s of dry rail and
+    # reads 0.4^¼·0.04^¾ = 0.071; the 4 s windows just before (27–31 s, 0.225) and after
+    # (31–35 s, 0.04) differ by ln 5.6 = 1.73, more than 2σ (2·√2·0.3 = 0.85): a step. The
+    # centred value is nearer the after side, so 31 s is after the step: its 0.04 is fused.
+    fused = _step_vehicle(0.4, 0.04)
+    slow = Contribution(0.4**0.4 * 0.04**0.6, 1.0, math.hypot(0.1, math.log(0.4 / 0.04)))  # widened as before
+    after = fuse(31.0, {"fast": Contribution(0.04, 1.0, 0.3), "slow": slow})
+    centred = fuse(31.0, {"fast": Contribution(0.4**0.25 * 0.04**0.75, 1.0, 0.3), "slow": slow})
+    assert fused[31.0].mu == pytest.approx(after.mu, rel=1e-9) and fused[31.0].mu < centred.mu
+    # each estimator's own value is still its centred window's
+    assert fused[31.0].per_estimator["fast"] == pytest.approx(0.4**0.25 * 0.04**0.75)
+    # at 29 s (27–31 s: 3 s dry) the centred window is nearer the before side: 25–29 s, dry
+    slow = Contribution(0.4**0.6 * 0.04**0.4, 1.0, math.hypot(0.1, math.log(0.4 / 0.04)))
+    before = fuse(29.0, {"fast": Contribution(0.4, 1.0, 0.3), "slow": slow})
+    assert fused[29.0].mu == pytest.approx(before.mu, rel=1e-9)
+
+
+def test_a_change_within_the_noise_keeps_the_centred_windows() -> None:
+    # 0.4 → 0.3: the halves differ by ln(4/3) = 0.29 < 0.85, no step: the centred values are fused
+    fused = _step_vehicle(0.4, 0.3)
+    step = math.log(0.4 / 0.3)
+    slow = Contribution(0.4**0.4 * 0.3**0.6, 1.0, math.hypot(0.1, step))
+    centred = fuse(31.0, {"fast": Contribution(0.4**0.25 * 0.3**0.75, 1.0, 0.3), "slow": slow})
+    assert fused[31.0].mu == pytest.approx(centred.mu, rel=1e-9)
