@@ -21,10 +21,13 @@ from __future__ import annotations
 
 import datetime as dt
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import TypeVar
 
 from sqlalchemy import ColumnElement, FromClause, and_, column, text
+from sqlalchemy.orm import Session
 
+_T = TypeVar("_T")
 _PG_ARRAY = {"int": "BIGINT[]", "str": "TEXT[]", "date": "DATE[]", "datetime": "TIMESTAMPTZ[]"}
 _dumps = json.JSONEncoder(ensure_ascii=False, check_circular=False, separators=(",", ":")).encode
 
@@ -68,3 +71,18 @@ def _sqlite_datetime(value: dt.datetime) -> str:
 
 
 _SQLITE_FORM = {"date": dt.date.isoformat, "datetime": _sqlite_datetime}
+
+
+def per_dialect(build: Callable[[str], _T]) -> Callable[[Session], tuple[str, _T]]:
+    """``statements(session)`` → (its dialect, ``build(dialect)``), each dialect's built once:
+    statements that keep their compiled form in SQLAlchemy's cache, whatever the keys bound."""
+    built: dict[str, _T] = {}
+
+    def statements(session: Session) -> tuple[str, _T]:
+        dialect = session.get_bind().dialect.name
+        found = built.get(dialect)
+        if found is None:
+            found = built[dialect] = build(dialect)
+        return dialect, found
+
+    return statements

@@ -22,7 +22,7 @@ from sqlalchemy import bindparam, delete, select, tuple_, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
-from backend.storage.key_sets import key_join, key_params
+from backend.storage.key_sets import key_join, key_params, per_dialect
 from backend.storage.models import FrameLedgerEntry, FrameLedgerRange, Vehicle
 
 
@@ -74,15 +74,7 @@ class _Statements:
             key_join(dialect, _RANGES, (R.vehicle_pk, R.boot_id), _BOOT_KINDS))
 
 
-_STATEMENTS: dict[str, _Statements] = {}
-
-
-def _statements(session: Session) -> tuple[str, _Statements]:
-    dialect = session.get_bind().dialect.name
-    statements = _STATEMENTS.get(dialect)
-    if statements is None:
-        statements = _STATEMENTS[dialect] = _Statements(dialect)
-    return dialect, statements
+_statements = per_dialect(_Statements)
 
 
 _IN_CHUNK = 300  # keys per IN list (3 columns a key: inside SQLite's bound-parameter limit)

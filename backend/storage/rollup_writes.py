@@ -30,7 +30,7 @@ from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
 from backend.storage import histogram, hour_stats, rollup_cumulative
-from backend.storage.key_sets import key_join, key_params
+from backend.storage.key_sets import key_join, key_params, per_dialect
 from backend.storage.models import Pass as PassRow, SegmentCumulativeRollup, SegmentDayRollup
 
 HourKey = tuple[str, dt.date, int, str]  # segment_id, local_day, hour, direction
@@ -127,15 +127,7 @@ class _Statements:
         self.insert_day = (postgresql.insert if postgres else sqlite.insert)(_DAY).on_conflict_do_nothing()
 
 
-_STATEMENTS: dict[str, _Statements] = {}
-
-
-def _statements(session: Session) -> tuple[str, _Statements]:
-    dialect = session.get_bind().dialect.name
-    statements = _STATEMENTS.get(dialect)
-    if statements is None:
-        statements = _STATEMENTS[dialect] = _Statements(dialect)
-    return dialect, statements
+_statements = per_dialect(_Statements)
 
 
 def _empty_hist() -> bytes:

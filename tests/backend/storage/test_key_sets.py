@@ -4,11 +4,10 @@ arithmetic of the write path gives the floats of the per-row code it replaced.""
 import datetime as dt
 
 import numpy as np
-import pytest
 from sqlalchemy import select, tuple_
 
-from backend.storage import histogram, migrate
-from backend.storage.db import make_engine, session_factory, transaction
+from backend.storage import histogram
+from backend.storage.db import transaction
 from backend.storage.estimates_store import _median
 from backend.storage.key_sets import key_join, key_params
 from backend.storage.models import FrameLedgerEntry, Line, Pass, Segment, SegmentDayRollup
@@ -16,14 +15,6 @@ from backend.storage.rollup_writes import _quantiles
 from backend.storage.vehicles_store import vehicle_pk
 
 T0 = dt.datetime(2026, 11, 2, 6, 0, tzinfo=dt.UTC)
-
-
-@pytest.fixture
-def factory(database_url: str):
-    migrate.upgrade(database_url)
-    engine = make_engine(database_url)
-    yield session_factory(engine)
-    engine.dispose()
 
 
 def test_keys_find_the_rows_an_in_list_finds(factory) -> None:

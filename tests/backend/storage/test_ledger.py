@@ -1,10 +1,8 @@
 import datetime as dt
 
-import pytest
 from sqlalchemy import select
 
-from backend.storage import migrate
-from backend.storage.db import make_engine, session_factory, transaction
+from backend.storage.db import transaction
 from backend.storage.ledger import Claim, FrameRef, claim_frames, compact
 from backend.storage.models import FrameLedgerRange
 from backend.storage.vehicles_store import vehicle_pk
@@ -14,14 +12,6 @@ T0 = dt.datetime(2026, 11, 2, 6, 0, tzinfo=dt.UTC)
 
 def ref(seq: int, content: bytes = b"a", boot: str = "boot-1") -> FrameRef:
     return FrameRef(boot, seq, 1_700_000_000_000_000_000 + seq * 10**9, content.ljust(16, b"\0"))
-
-
-@pytest.fixture
-def factory(database_url: str):
-    migrate.upgrade(database_url)
-    engine = make_engine(database_url)
-    yield session_factory(engine)
-    engine.dispose()
 
 
 def test_first_copy_wins_across_sessions(factory) -> None:

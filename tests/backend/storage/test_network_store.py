@@ -4,8 +4,8 @@ import pytest
 from sqlalchemy import select
 
 from backend.network.files import parse_network
-from backend.storage import migrate, network_store
-from backend.storage.db import make_engine, session_factory, transaction
+from backend.storage import network_store
+from backend.storage.db import transaction
 from backend.storage.models import Segment
 
 from ..network.geometry import ORIGIN, feature, straight
@@ -17,14 +17,6 @@ def network(length_m: float = 3000.0):
     return parse_network(
         {"type": "FeatureCollection", "features": [feature("NAJ2", straight(ORIGIN, 0.0, length_m)), feature("OXD", straight(ORIGIN, 90.0, 1000.0))]}
     ).lines
-
-
-@pytest.fixture
-def factory(database_url: str):
-    migrate.upgrade(database_url)
-    engine = make_engine(database_url)
-    yield session_factory(engine)
-    engine.dispose()
 
 
 def test_import_then_reimport_changes_nothing(factory) -> None:

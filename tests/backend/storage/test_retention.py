@@ -19,14 +19,6 @@ DAYS = 35
 CUTOFF = NOW - dt.timedelta(days=DAYS)
 
 
-@pytest.fixture
-def factory(database_url: str):
-    migrate.upgrade(database_url)
-    engine = make_engine(database_url)
-    yield session_factory(engine)
-    engine.dispose()
-
-
 def _estimate(pk: int, when: dt.datetime, pass_id: int | None = None, segment_id: str | None = None) -> Estimate:
     return Estimate(time=when, vehicle_pk=pk, segment_id=segment_id, pass_id=pass_id, speed_mps=30.0, mu=0.2, confidence=0.5,
                     band="medium", calibration_id="test")
