@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sqlite3
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -13,6 +14,11 @@ from sqlalchemy.orm import Session, sessionmaker
 
 class DatabaseUrlError(ValueError):
     """A database URL this project cannot use."""
+
+
+#: The oldest SQLite the write path runs on: its key look-ups read JSON with ``->>`` (3.38,
+#: backend/storage/key_sets.py). Python's own module links whatever the system has.
+MIN_SQLITE_VERSION = (3, 38, 0)
 
 
 def normalise_url(url: str) -> str:
@@ -37,6 +43,9 @@ def make_engine(url: str) -> Engine:
     """
     url = normalise_url(url)
     if url.startswith("sqlite"):
+        if sqlite3.sqlite_version_info < MIN_SQLITE_VERSION:
+            raise DatabaseUrlError(f"SQLite {sqlite3.sqlite_version} is too old: this service needs "
+                                   f"{'.'.join(map(str, MIN_SQLITE_VERSION))} or newer (or use PostgreSQL)")
         engine = create_engine(url, connect_args={"timeout": 30})
         event.listen(engine, "connect", _sqlite_pragmas)
         return engine
