@@ -55,6 +55,7 @@ class CurveMap:
         # correction() runs per estimator and second on curves: the logs once, plain floats
         object.__setattr__(self, "_log_x", tuple(float(v) for v in np.log(y)))
         object.__setattr__(self, "_log_y", tuple(float(v) for v in np.log(m)))
+        object.__setattr__(self, "_bands", _Bands(self.conditional))
 
     def remap(self, mu_straight: float) -> float:
         """μ for a straight-table μ_s: ln μ interpolated linearly in ln μ_s, the end values beyond."""
@@ -69,7 +70,7 @@ class CurveMap:
     def correction(self, mu_straight: float) -> tuple[float, float]:
         """(ln μ − ln μ_s, σ of ln μ) for a straight-table estimate on this curvature level."""
         mu = self.remap(mu_straight)
-        bias, sigma = _band(self.conditional, mu, self.sigma_ln)
+        bias, sigma = self._bands.at(mu, self.sigma_ln)  # type: ignore[attr-defined]
         return math.log(mu / mu_straight) + bias, sigma
 
     def to_json(self) -> dict[str, Any]:
@@ -86,11 +87,33 @@ class CurveMap:
             raise CalibrationError(f"malformed curve map: {exc}") from None
 
 
-def _band(conditional: tuple[tuple[float, float, float], ...], mu: float, fallback: float) -> tuple[float, float]:
-    if not conditional or not math.isfinite(mu) or mu <= 0:
-        return 0.0, fallback
-    level, bias, sigma = min(conditional, key=lambda c: abs(math.log(c[0] / mu)))
-    return bias, sigma
+class _Bands:
+    """Conditional residual bands ``(μ level, bias ln, σ ln)``, looked up by the level nearest μ in ln μ."""
+
+    __slots__ = ("rows", "levels", "increasing")
+
+    def __init__(self, rows: tuple[tuple[float, float, float], ...]) -> None:
+        self.rows = rows
+        self.levels = [row[0] for row in rows]
+        self.increasing = all(a < b for a, b in zip(self.levels, self.levels[1:]))
+
+    def at(self, mu: float, fallback: float) -> tuple[float, float]:
+        """(bias, σ) of the band nearest ``mu`` (the first of two as near); no bands or no μ: (0, ``fallback``)."""
+        rows = self.rows
+        if not rows or not math.isfinite(mu) or mu <= 0:
+            return 0.0, fallback
+        if not self.increasing:
+            _, bias, sigma = min(rows, key=lambda c: abs(math.log(c[0] / mu)))
+            return bias, sigma
+        # Along increasing levels |ln(level / μ)| falls, then rises (division and log are monotonic
+        # in floating point too): the nearest level is one of the two either side of μ. This runs
+        # per estimator and second, several times; a min() over every band was 8 calls each.
+        levels = self.levels
+        j = bisect.bisect_left(levels, mu)
+        if j == len(rows) or (j > 0 and abs(math.log(levels[j - 1] / mu)) <= abs(math.log(levels[j] / mu))):
+            j -= 1
+        _, bias, sigma = rows[j]
+        return bias, sigma
 
 
 def _conditional_from_json(rows: Any) -> tuple[tuple[float, float, float], ...]:
@@ -136,6 +159,7 @@ class EstimatorCalibration:
         levels = sorted({c.curvature_1pm for c in self.curves})
         by_level = tuple((k, [c for c in sorted(self.curves, key=lambda c: c.speed_mps) if c.curvature_1pm == k]) for k in levels)
         object.__setattr__(self, "_levels", by_level)  # correction() runs per estimator and second
+        object.__setattr__(self, "_bands", _Bands(self.conditional))
 
     def correction(self, mu: float, curvature_1pm: float = 0.0, speed_mps: float = math.nan) -> tuple[float, float]:
         """(bias of ln μ, σ of ln μ) for an estimate ``mu`` at ``speed_mps`` on track of curvature ``curvature_1pm``.
@@ -148,7 +172,7 @@ class EstimatorCalibration:
         (straight being level 0) are interpolated linearly in |κ|; beyond the sharpest, its own.
         Both ln μ and σ are interpolated.
         """
-        straight = _band(self.conditional, mu, self.sigma_ln)
+        straight = self._bands.at(mu, self.sigma_ln)  # type: ignore[attr-defined]
         kappa = abs(curvature_1pm)
         if not self.curves or not math.isfinite(kappa) or kappa == 0.0 or not math.isfinite(mu) or mu <= 0:
             return straight
