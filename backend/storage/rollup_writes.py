@@ -178,8 +178,8 @@ def _add_days(session: Session, increments: dict[DayKey, Increment], hour_increm
     adds = [increments[key] for key in row_keys]
     # All rows at once: stored histograms plus the batch's, their p10 and median, their encoding.
     merged = rollup_cumulative.decode_many([row.mu_hist for row in rows]) + np.stack([add.counts for add in adds])
-    p10s = _quantiles(merged, 0.1)
-    medians = _quantiles(merged, 0.5)
+    p10s = rollup_cumulative.quantile_rows(merged, 0.1).tolist()
+    medians = rollup_cumulative.quantile_rows(merged, 0.5).tolist()
     encoded = merged.astype(np.dtype("<u4"))  # histogram.encode of each row
     updates = []
     changes: dict[DayKey, _DayChange] = {}
@@ -197,32 +197,6 @@ def _add_days(session: Session, increments: dict[DayKey, Increment], hour_increm
         changes[key] = _DayChange(add.counts, new_day, int(p10 < low_threshold) - int(was_low))
     session.execute(_DAY_UPDATE, updates)
     return changes
-
-
-_LOG_EDGES = [np.log(edge) for edge in histogram.EDGES]  # as histogram.quantile computes them (scalar np.log)
-
-
-def _quantiles(counts: npt.NDArray[np.int64], q: float) -> list[float]:
-    """:func:`histogram.quantile` of each row of ``counts`` (n, N_BINS), the same floats: the
-    same steps on whole rows, with the bin edges' logarithms and the final ``np.exp`` taken one
-    value at a time as there (so that no vectorised transcendental can round differently)."""
-    cumulative = np.cumsum(counts, axis=1, dtype=np.float64)
-    total = cumulative[:, -1]
-    target = q * total
-    b = np.minimum((cumulative >= target[:, None]).argmax(axis=1), histogram.N_BINS - 1)
-    rows = np.arange(counts.shape[0])
-    below = np.where(b > 0, cumulative[rows, np.maximum(b - 1, 0)], 0.0)
-    in_bin = counts[rows, b]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        fraction = np.clip(np.where(in_bin != 0, (target - below) / np.where(in_bin != 0, in_bin, 1), 0.0), 0.0, 1.0)
-    out = []
-    for i, bin_ in enumerate(b.tolist()):
-        if total[i] == 0:
-            out.append(math.nan)
-            continue
-        log_lo, log_hi = _LOG_EDGES[bin_], _LOG_EDGES[bin_ + 1]
-        out.append(float(np.exp(log_lo + fraction[i] * (log_hi - log_lo))))
-    return out
 
 
 def _merge_hours(stored: bytes | None, low_hours: int, adds: dict[int, Increment],

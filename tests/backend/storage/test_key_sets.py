@@ -6,12 +6,11 @@ import datetime as dt
 import numpy as np
 from sqlalchemy import select, tuple_
 
-from backend.storage import histogram
+from backend.storage import histogram, rollup_cumulative
 from backend.storage.db import transaction
 from backend.storage.estimates_store import _median
 from backend.storage.key_sets import key_join, key_params
 from backend.storage.models import FrameLedgerEntry, Line, Pass, Segment, SegmentDayRollup
-from backend.storage.rollup_writes import _quantiles
 from backend.storage.vehicles_store import vehicle_pk
 
 T0 = dt.datetime(2026, 11, 2, 6, 0, tzinfo=dt.UTC)
@@ -74,7 +73,7 @@ def test_batched_quantiles_are_histogram_quantile() -> None:
     counts[-1] *= 100_003
     for q in (0.1, 0.5):
         expected = [histogram.quantile(row, q) for row in counts]
-        got = _quantiles(counts, q)
+        got = rollup_cumulative.quantile_rows(counts, q).tolist()
         assert np.isnan(got[0]) and np.isnan(expected[0])
         assert got[1:] == expected[1:]
 
