@@ -150,37 +150,16 @@ def _insert_passes(session: Session, rows: list[dict]) -> list[int]:
 
 
 def _pass_row(vehicle_pk: int, p: Pass, valid: Sequence[EstimateRecord], zone: ZoneInfo) -> dict:
-    mus = [r.mu for r in valid]
+    mus = np.array([r.mu for r in valid])
     entered = _utc(p.entered_ns)
     return {
         "vehicle_pk": vehicle_pk, "segment_id": p.segment_id, "direction": p.direction,
         "entered_at": entered, "left_at": _utc(p.left_ns), "local_day": entered.astimezone(zone).date(),
-        "n_obs": len(valid), "mu_median": _median(mus), "mu_min": float(np.min(mus)),
-        "mu_model": _finite_or_none(_estimator_median(p, "model")), "mu_direct": _finite_or_none(_estimator_median(p, "direct")),
-        "mu_mm": _finite_or_none(_estimator_median(p, "mm")), "confidence": float(np.mean([r.confidence for r in valid])),
+        "n_obs": len(valid), "mu_median": float(np.median(mus)), "mu_min": float(mus.min()),
+        "mu_model": _finite_or_none(p.median("model")), "mu_direct": _finite_or_none(p.median("direct")),
+        "mu_mm": _finite_or_none(p.median("mm")), "confidence": float(np.mean([r.confidence for r in valid])),
         "speed_mps": float(np.nanmean([r.speed_mps for r in valid])), "calibration_id": valid[0].calibration_id,
     }
-
-
-def _estimator_median(p: Pass, name: str) -> float:
-    """``p.median(name)``: the median of the pass's finite estimates of one estimator (NaN: none)."""
-    finite = [v for r in p.records if math.isfinite(v := r.per_estimator.get(name, math.nan))]
-    return _median(finite) if finite else math.nan
-
-
-def _median(values: list) -> float:
-    """``float(np.median(values))`` of finite floats (at least one), computed the same way.
-
-    np.median takes the middle value, or the mean of the middle two, that is their sum halved:
-    the same arithmetic on the same two doubles here. Sorting puts equal values together, and
-    equal doubles are the same bits, except 0.0 and -0.0, whose order a partition and a sort may
-    not share: values with a zero (and any that are not doubles) go to np.median itself.
-    """
-    if not all(type(v) is float or type(v) is np.float64 for v in values) or 0.0 in values:
-        return float(np.median(values))
-    ordered = sorted(values)
-    half = len(ordered) // 2
-    return float(ordered[half]) if len(ordered) % 2 else float((ordered[half - 1] + ordered[half]) / 2)
 
 
 def _finite_or_none(value: float) -> float | None:

@@ -8,7 +8,6 @@ from sqlalchemy import select, tuple_
 
 from backend.storage import histogram, rollup_cumulative
 from backend.storage.db import transaction
-from backend.storage.estimates_store import _median
 from backend.storage.key_sets import key_join, key_params
 from backend.storage.models import FrameLedgerEntry, Line, Pass, Segment, SegmentDayRollup
 from backend.storage.vehicles_store import vehicle_pk
@@ -76,13 +75,3 @@ def test_batched_quantiles_are_histogram_quantile() -> None:
         got = rollup_cumulative.quantile_rows(counts, q).tolist()
         assert np.isnan(got[0]) and np.isnan(expected[0])
         assert got[1:] == expected[1:]
-
-
-def test_median_is_numpys() -> None:
-    rng = np.random.default_rng(5)
-    for n in range(1, 30):
-        for values in (rng.uniform(0.01, 0.4, n).tolist(), np.round(rng.uniform(0, 0.2, n), 2).tolist(),
-                       [0.0, -0.0] * n, list(rng.uniform(0.01, 0.4, n).astype(np.float32))):
-            expected = float(np.median(values))
-            got = _median(values)
-            assert got == expected and np.signbit(got) == np.signbit(expected)
