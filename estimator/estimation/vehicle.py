@@ -70,6 +70,15 @@ class VehicleEstimators:
         self._curvature = CurvatureTrack(HISTORY)  # the curvature axis of the calibration
         self._first_t0: float | None = None
         self._next_s = math.inf
+        # Each indication's calibrated contribution, by the indication's id (the entry holds the
+        # indication, so the id stays its own). The fusion looks an indication up several times
+        # (centred, and as a half or a side of later seconds); its correction does not change,
+        # since the curvature under its window is complete once the indication exists.
+        self._corrected: dict[int, tuple[Indication, Contribution]] = {}
+        self._corrected_max = HISTORY * len(specs)
+        # The shortest windows' fused (ln μ, σ) by absolute time, shared by the fused seconds that
+        # ask for the same time (second t's right half is second t + 2h's left half).
+        self._short_at: dict[float, tuple[float, float]] = {}
         #: Each estimator's indications from the latest push (calibration reads the statistics).
         self.latest: dict[str, list[Indication]] = {s.name: [] for s in specs}
 
@@ -84,6 +93,8 @@ class VehicleEstimators:
             history.clear()
         self._speeds.clear()
         self._curvature.reset()
+        self._corrected.clear()
+        self._short_at.clear()
         self._first_t0 = None
         self._next_s = math.inf
 
@@ -122,12 +133,16 @@ class VehicleEstimators:
         fused = []
         while self._next_s <= end - self._lag + 1e-6:
             when = self._next_s
-            centred, used = self._contributions(when)
+            centred, used = self._contributions(when, self._short_at)
             estimate = fuse(when, used)
             if used is not centred:  # each estimator's own value stays its centred window's
                 estimate = replace(estimate, per_estimator={name: c.mu for name, c in centred.items()})
             fused.append(estimate)
             self._next_s += 1.0
+        # times older than every half or side a coming fused second asks for
+        oldest = self._next_s - self._lag
+        for t in [t for t in self._short_at if t < oldest]:
+            del self._short_at[t]
         return fused
 
     def speed_at(self, time_s: float) -> float:
@@ -145,12 +160,19 @@ class VehicleEstimators:
         runs), at a leaf patch's edge up to ln(0.45 / 0.02) ≈ 3. Both halves are known when
         ``when`` is fused: the shortest windows' latest centre is ``when + (longest − shortest) / 2``.
         """
-        return self._contributions(when)[0]
+        return self._contributions(when, {})[0]
 
-    def _contributions(self, when: float) -> tuple[dict[str, Contribution], dict[str, Contribution]]:
-        """(:meth:`contributions`, what is fused: the same, or one side's short windows at a step)."""
+    def _contributions(self, when: float, short: dict[float, tuple[float, float]]
+                       ) -> tuple[dict[str, Contribution], dict[str, Contribution]]:
+        """(:meth:`contributions`, what is fused: the same, or one side's short windows at a step).
+
+        ``short``: the shortest windows' fused (ln μ, σ) by absolute time, filled as they are
+        needed. :meth:`push` keeps one across its fused seconds: when a second is fused the
+        shortest windows' latest indication is at or after every time it asks for, so later
+        indications cannot be nearer (and ties keep the earlier), and a cached time is what
+        :meth:`_short_fused` would give again.
+        """
         out = {name: self._contribution(name, when) for name in self._estimators}
-        short: dict[float, tuple[float, float]] = {}  # the shortest windows' fused ln μ and its σ, by time offset
         steps: dict[float, float] = {}  # by half-offset: windows of equal length share theirs
         for name, window in self._windows.items():
             contribution = out[name]
@@ -196,10 +218,11 @@ class VehicleEstimators:
 
     def _short_fused(self, when: float, offset: float, cache: dict[float, tuple[float, float]]) -> tuple[float, float]:
         """(ln μ, σ of ln μ) of the shortest-window estimators fused at ``when + offset`` (NaN: none)."""
-        if offset not in cache:
-            estimate = fuse(when + offset, {name: self._contribution(name, when + offset) for name in self._short})
-            cache[offset] = (math.log(estimate.mu), sigma_of(estimate.confidence)) if estimate.mu > 0 else (math.nan, math.nan)
-        return cache[offset]
+        at = when + offset
+        if at not in cache:
+            estimate = fuse(at, {name: self._contribution(name, at) for name in self._short})
+            cache[at] = (math.log(estimate.mu), sigma_of(estimate.confidence)) if estimate.mu > 0 else (math.nan, math.nan)
+        return cache[at]
 
     def _contribution(self, name: str, when: float) -> Contribution:
         history = self._history[name]
@@ -207,9 +230,16 @@ class VehicleEstimators:
         calibration = self._calibration[name]
         if calibration is None or nearest is None or abs(nearest.time_s - when) > MATCH_TOLERANCE_S or not math.isfinite(nearest.mu):
             return Contribution(math.nan, 0.0, math.nan)
+        cached = self._corrected.get(id(nearest))
+        if cached is not None and cached[0] is nearest:
+            return cached[1]
         bias, sigma = calibration.correction(
             nearest.mu, self.curvature_at(nearest.time_s, self._windows[name]), nearest.speed_mps)
-        return Contribution(nearest.mu * math.exp(bias), nearest.quality, sigma)
+        contribution = Contribution(nearest.mu * math.exp(bias), nearest.quality, sigma)
+        self._corrected[id(nearest)] = (nearest, contribution)
+        if len(self._corrected) > self._corrected_max:  # the oldest entry: one the fusion has passed
+            del self._corrected[next(iter(self._corrected))]
+        return contribution
 
     def curvature_at(self, time_s: float, window_s: float) -> float:
         """|mean track curvature| the gyros measured over ``time_s ± window_s / 2`` [1/m] (0: within their bias dead band; NaN: no data)."""

@@ -257,3 +257,44 @@ def test_a_change_within_the_noise_keeps_the_centred_windows() -> None:
     slow = Contribution(0.4**0.4 * 0.3**0.6, 1.0, math.hypot(0.1, step))
     centred = fuse(31.0, {"fast": Contribution(0.4**0.25 * 0.3**0.75, 1.0, 0.3), "slow": slow})
     assert fused[31.0].mu == pytest.approx(centred.mu, rel=1e-9)
+
+
+class _Recomputing(VehicleEstimators):
+    """A vehicle that recomputes every look-up: no calibrated contribution or short-window fusion is reused."""
+
+    def _contribution(self, name, when):  # type: ignore[no-untyped-def]
+        self._corrected.clear()
+        return super()._contribution(name, when)
+
+    def _contributions(self, when, short):  # type: ignore[no-untyped-def]
+        return super()._contributions(when, {})
+
+
+def test_each_indication_is_calibrated_once_and_the_fused_values_are_those_recomputed() -> None:
+    table = CalibrationTable(np.array([40.0]), np.array([0.04, 0.4]), np.array([[1.0, 2.0]]))
+    specs_ = (EstimatorSpec("fast", lambda v, t: WindowMeanEstimator(v, t, 4), 4.0),
+              EstimatorSpec("slow", lambda v, t: WindowMeanEstimator(v, t, 10), 10.0))
+    rng = np.random.default_rng(11)
+    mu = np.exp(rng.normal(math.log(0.2), 0.6, 80)).clip(0.03, 0.5)  # steps large and small
+    mu[30:45] = 0.04
+    runs = {}
+    for cls in (VehicleEstimators, _Recomputing):
+        calibration = CalibrationSet("mbv1", {"fast": EstimatorCalibration(table, 0.3, 100), "slow": EstimatorCalibration(table, 0.1, 100)})
+        calls: list[float] = []
+        for estimator_calibration in calibration.estimators.values():
+            correction = estimator_calibration.correction
+
+            def counted(m, *args, _correction=correction):  # type: ignore[no-untyped-def]
+                calls.append(m)
+                return _correction(m, *args)
+
+            object.__setattr__(estimator_calibration, "correction", counted)
+        vehicle = cls(VEHICLE_CLASSES["mbv1"], calibration, specs_)
+        fused = [f for k, m in enumerate(mu) for f in vehicle.push(SampleBlock(float(k), 100.0, 40.0, {"mu": np.full(100, m)}))]
+        runs[cls] = (fused, len(calls))
+    (cached, cached_calls), (recomputed, recomputed_calls) = runs[VehicleEstimators], runs[_Recomputing]
+    assert [(f.time_s, f.mu, f.confidence, f.used, dict(f.per_estimator)) for f in cached] == \
+        [(f.time_s, f.mu, f.confidence, f.used, dict(f.per_estimator)) for f in recomputed]
+    assert any(f.mu < 0.06 for f in cached)  # the patch was seen
+    # one correction per valid indication (77 of the fast, 71 of the slow estimator at most)
+    assert cached_calls <= (80 - 3) + (80 - 9) < recomputed_calls
