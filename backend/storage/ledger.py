@@ -18,7 +18,7 @@ import enum
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from sqlalchemy import bindparam, delete, select, tuple_, update
+from sqlalchemy import bindparam, delete, select, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
@@ -72,12 +72,14 @@ class _Statements:
             key_join(dialect, _ENTRIES, (E.vehicle_pk, E.boot_id, E.seq), _KEY_KINDS))
         self.ranges = select(R.vehicle_pk, R.boot_id, R.seq_first, R.seq_last).select_from(
             key_join(dialect, _RANGES, (R.vehicle_pk, R.boot_id), _BOOT_KINDS))
+        # run over the keys (executemany): each a primary-key probe, where a row-value IN list
+        # is a scan of the whole table on SQLite
+        self.forget = delete(_ENTRIES).where(E.vehicle_pk == bindparam("k_pk"), E.boot_id == bindparam("k_boot"),
+                                             E.seq == bindparam("k_seq"))
 
 
 _statements = per_dialect(_Statements)
 
-
-_IN_CHUNK = 300  # keys per IN list (3 columns a key: inside SQLite's bound-parameter limit)
 
 Key = tuple[int, str, int]  # vehicle_pk, boot_id, seq
 
@@ -104,9 +106,7 @@ def claim_many(session: Session, frames: dict[int, Sequence[FrameRef]], now: dt.
     compacted = _compacted(session, sorted(claimed))
     if compacted:
         # Seen long ago: its entry was folded into a range; the new entry goes again.
-        E = FrameLedgerEntry
-        for chunk in _chunks(sorted(compacted)):
-            session.execute(delete(E).where(tuple_(E.vehicle_pk, E.boot_id, E.seq).in_(chunk)))
+        _forget(session, sorted(compacted))
         claimed -= compacted
     stored = _stored_digests(session, sorted(key for key in unique if key not in claimed and key not in compacted))
     reclaimed = _reclaim(session, [(key, unique[key]) for key in sorted(unique)
@@ -176,17 +176,16 @@ def unclaim(session: Session, vehicle_pk: int, accepted: Sequence[FrameRef], rec
     over from a rejected first copy (their entries are marked rejected again).
     """
     E = FrameLedgerEntry
-    keys = sorted((vehicle_pk, r.boot_id, r.seq) for r in accepted)
-    for chunk in _chunks(keys):
-        session.execute(delete(E).where(tuple_(E.vehicle_pk, E.boot_id, E.seq).in_(chunk)))
+    _forget(session, sorted((vehicle_pk, r.boot_id, r.seq) for r in accepted))
     for ref in reclaimed:
         session.execute(update(E).where(E.vehicle_pk == vehicle_pk, E.boot_id == ref.boot_id, E.seq == ref.seq)
                         .values(digest=REJECTED_DIGEST, t0_ns=0))
 
 
-def _chunks(keys: Sequence, size: int = _IN_CHUNK):  # type: ignore[no-untyped-def]
-    for start in range(0, len(keys), size):
-        yield keys[start:start + size]
+def _forget(session: Session, keys: Sequence[Key]) -> None:
+    """Delete the entries of ``keys``."""
+    if keys:
+        session.execute(_statements(session)[1].forget, [{"k_pk": pk, "k_boot": boot, "k_seq": seq} for pk, boot, seq in keys])
 
 
 def _reclaim(session: Session, refs: Sequence[tuple[Key, FrameRef]]) -> set[Key]:

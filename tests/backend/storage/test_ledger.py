@@ -1,9 +1,11 @@
 import datetime as dt
 
+import pytest
 from sqlalchemy import select
 
+from backend.storage import ledger
 from backend.storage.db import transaction
-from backend.storage.ledger import Claim, FrameRef, claim_frames, compact
+from backend.storage.ledger import Claim, FrameRef, claim_frames, compact, unclaim
 from backend.storage.models import FrameLedgerRange
 from backend.storage.vehicles_store import vehicle_pk
 
@@ -75,3 +77,21 @@ def test_chunked_compaction_merges_ranges(factory) -> None:
     assert [tuple(r) for r in rows] == [("boot-1", 0, 6)]  # one row per run, not one per chunk
     with transaction(factory) as session:
         assert claim_frames(session, pk, [ref(6), ref(7)], T0 + dt.timedelta(days=41)) == [Claim.DUPLICATE, Claim.ACCEPTED]
+
+
+def test_unclaimed_frames_are_new_again(factory) -> None:
+    with transaction(factory) as session:
+        pk = vehicle_pk(session, "chiltern", "168006", "mbv1", T0)
+        claim_frames(session, pk, [ref(0), ref(1), ref(2)], T0)
+        unclaim(session, pk, [ref(0), ref(2)], [])
+    with transaction(factory) as session:
+        assert claim_frames(session, pk, [ref(0), ref(1), ref(2)], T0) == [Claim.ACCEPTED, Claim.DUPLICATE, Claim.ACCEPTED]
+
+
+def test_entries_are_deleted_by_primary_key_probes(factory) -> None:
+    with factory() as session:
+        if session.bind.dialect.name != "sqlite":
+            pytest.skip("a query plan of SQLite's; PostgreSQL scans a table this small whatever the statement")
+        sql = str(ledger._statements(session)[1].forget.compile(dialect=session.bind.dialect))
+        plan = " ".join(str(row[-1]) for row in session.connection().exec_driver_sql(f"EXPLAIN QUERY PLAN {sql}", (1, "boot-1", 0)))
+    assert "SEARCH frame_ledger USING" in plan and "SCAN" not in plan, plan
