@@ -13,6 +13,7 @@ from sqlalchemy import Boolean, ColumnElement, Integer, bindparam, case, cast, f
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session, aliased
 
+from backend.storage.key_sets import per_dialect
 from backend.storage.models import FrameLedgerEntry, FrameLedgerRange, Vehicle, VehicleBoot
 
 _BIGINT_MAX = 2**63 - 1  # frames_missing saturates here rather than overflow the column
@@ -105,15 +106,11 @@ def load_health(session: Session, pk: int) -> dict[str, Any]:
 def refresh_frames_missing_many(session: Session, pks: Sequence[int]) -> None:
     """:func:`refresh_frames_missing` of several vehicles, in one statement run over them."""
     if pks:
-        dialect = session.get_bind().dialect.name
-        statement = _REFRESH_MISSING.get(dialect)
-        if statement is None:
-            statement = _REFRESH_MISSING[dialect] = (update(_VEHICLES).where(_VEHICLES.c.id == bindparam("k_id"))
-                                                     .values(frames_missing=frames_missing_of(dialect, _VEHICLES.c.id)))
-        session.execute(statement, [{"k_id": pk} for pk in pks])
+        session.execute(_refresh_missing(session)[1], [{"k_id": pk} for pk in pks])
 
 
-_REFRESH_MISSING: dict[str, Any] = {}  # per dialect, built once
+_refresh_missing = per_dialect(lambda dialect: update(_VEHICLES).where(_VEHICLES.c.id == bindparam("k_id"))
+                               .values(frames_missing=frames_missing_of(dialect, _VEHICLES.c.id)))
 
 
 @dataclass(frozen=True, slots=True)
@@ -178,23 +175,26 @@ def note_boots(session: Session, boots: Sequence[tuple[int, str, int, int]], now
     """
     if not boots:
         return
-    dialect = session.get_bind().dialect.name
-    statement = _NOTE_BOOTS.get(dialect)
-    if statement is None:  # built once per dialect; Core, not the ORM entity (no per-row bookkeeping)
-        postgres = dialect == "postgresql"
-        insert = (postgresql.insert if postgres else sqlite.insert)(_BOOTS)
-        greatest = func.greatest if postgres else func.max  # SQLite: the two-argument (scalar) max
-        statement = _NOTE_BOOTS[dialect] = insert.on_conflict_do_update(
-            index_elements=["vehicle_pk", "boot_id"],
-            set_={"max_seq": greatest(_BOOTS.c.max_seq, insert.excluded.max_seq),
-                  "frames_seen": _BOOTS.c.frames_seen + insert.excluded.frames_seen},
-        )
-    session.execute(statement, [{"vehicle_pk": pk, "boot_id": boot_id, "first_seen_at": now, "max_seq": top, "frames_seen": n}
-                                for pk, boot_id, top, n in boots])
+    session.execute(_note_boots(session)[1], [{"vehicle_pk": pk, "boot_id": boot_id, "first_seen_at": now, "max_seq": top, "frames_seen": n}
+                                              for pk, boot_id, top, n in boots])
 
 
 _BOOTS = VehicleBoot.__table__
-_NOTE_BOOTS: dict[str, Any] = {}
+
+
+def _boots_upsert(dialect: str):  # type: ignore[no-untyped-def]
+    """The boots' upsert on ``dialect``: Core, not the ORM entity (no per-row bookkeeping)."""
+    postgres = dialect == "postgresql"
+    insert = (postgresql.insert if postgres else sqlite.insert)(_BOOTS)
+    greatest = func.greatest if postgres else func.max  # SQLite: the two-argument (scalar) max
+    return insert.on_conflict_do_update(
+        index_elements=["vehicle_pk", "boot_id"],
+        set_={"max_seq": greatest(_BOOTS.c.max_seq, insert.excluded.max_seq),
+              "frames_seen": _BOOTS.c.frames_seen + insert.excluded.frames_seen},
+    )
+
+
+_note_boots = per_dialect(_boots_upsert)
 
 
 def plausible_seqs(session: Session, pk: int, seqs: Sequence[tuple[str, int]]) -> list[tuple[str, int]]:
