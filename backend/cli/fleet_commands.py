@@ -9,7 +9,7 @@ from pathlib import Path
 from backend.cli.errors import CliError
 from backend.core.config import Settings
 from backend.fleet.backfill.command import check_backfill_args, run_backfill
-from backend.fleet.prerecorded import prerecord, replay_fleet
+from backend.fleet.prerecorded import channel_list, prerecord, replay_fleet
 from backend.fleet.publisher import FleetPublisher, PublishLog, make_fleet
 from backend.network.files import read_network_file
 from backend.transport.zenoh_config import ZenohConfigError, open_fleet_transport
@@ -26,6 +26,9 @@ def register(commands: argparse._SubParsersAction) -> None:  # type: ignore[type
     fleet.add_argument("--seed", type=int, default=1)
     fleet.add_argument("--prerecorded", action="store_true",
                        help="replay a few runs simulated once (cached) instead of simulating every vehicle live (load tests)")
+    fleet.add_argument("--channels", default=None, metavar="LIST",
+                       help="--prerecorded: send only these channels (comma-separated, or 'indicators': the 10 every "
+                            "indicator needs in either direction; default all 14)")
     fleet.add_argument("--publish-log", default=None, metavar="FILE", help="write when each frame was put (.npz, load tests)")
     fleet.add_argument("--config", default=None, metavar="FILE_OR_DIR",
                        help="Zenoh client config, or the clients/ directory of 'adhesion zenoh-config' (one session per vehicle)")
@@ -41,13 +44,16 @@ def run_fleet(args: argparse.Namespace, settings: Settings) -> int:
         raise CliError("--vehicles must be between 1 and 5000")
     if args.duration is not None and args.duration <= 0:
         raise CliError("--duration must be positive")
+    if args.channels is not None and not args.prerecorded:
+        raise CliError("--channels needs --prerecorded")
     if args.backfill is not None:
         check_backfill_args(args)  # before reading the network: bad input fails at once
     network = args.network or str(resources.files("backend.data").joinpath("demo_network.geojson"))
     lines = read_network_file(network).lines
     try:
         if args.prerecorded:
-            vehicles = replay_fleet(prerecord(lines, settings.zone), args.vehicles, fleet=args.fleet, seed=args.seed)
+            vehicles = replay_fleet(prerecord(lines, settings.zone), args.vehicles, fleet=args.fleet, seed=args.seed,
+                                    channels=channel_list(args.channels))
         else:
             vehicles = make_fleet(lines, args.vehicles, settings.zone, fleet=args.fleet, seed=args.seed)
     except ValueError as exc:

@@ -37,6 +37,23 @@ GAIN_SPREAD = 0.03  # ± sensor gain per vehicle
 GNSS_BIAS_DEG = 2e-5  # ≈ 2 m, per vehicle
 GNSS_JITTER_DEG = 1e-5  # ≈ 1 m, per frame
 NS = 1_000_000_000
+#: The load issue's 10 channels: what every indicator needs in either direction of travel
+#: (wire-format.md, "Channels"): lateral acceleration on both bogies and both end wheelsets, yaw
+#: rate on all four wheelsets and both bogies. The cached runs carry 14 (also ``c.ay``, ``c.wz``,
+#: ``w2.ay``, ``w3.ay``).
+INDICATOR_CHANNELS = ("w1.ay", "w4.ay", "b1.ay", "b2.ay", "w1.wz", "w2.wz", "w3.wz", "w4.wz", "b1.wz", "b2.wz")
+
+
+def channel_list(text: str | None) -> tuple[str, ...] | None:
+    """The ``--channels`` option: ``None`` (all), ``"indicators"`` (:data:`INDICATOR_CHANNELS`) or comma-separated names."""
+    if text is None:
+        return None
+    if text.strip() == "indicators":
+        return INDICATOR_CHANNELS
+    names = tuple(dict.fromkeys(name.strip() for name in text.split(",")))
+    if not names or "" in names:
+        raise ValueError(f"--channels: {text!r} is not a comma-separated list of channel names")
+    return names
 
 
 def cache_dir() -> Path:
@@ -80,7 +97,8 @@ class _Run:
     duration_ns: int
 
     @classmethod
-    def load(cls, path: Path, rng: np.random.Generator) -> _Run:
+    def load(cls, path: Path, rng: np.random.Generator, channels: Sequence[str] | None = None) -> _Run:
+        """The run at ``path``; ``channels``: only these (in the recording's order), else all."""
         maps, samples = [], []
         for payload in iter_recording(path):
             m = msgpack.unpackb(payload, raw=False)
@@ -92,6 +110,14 @@ class _Run:
         rms = np.sqrt(np.mean(np.concatenate(samples, axis=1).astype(np.float64) ** 2, axis=1))
         shape = (NOISE_BANK, *samples[0].shape)
         noise = (rng.standard_normal(shape) * (EXTRA_NOISE * rms)[None, :, None]).astype(np.float32)
+        if channels is not None:  # after the noise draws: the channels kept get what they get in the whole run
+            names = maps[0]["channels"]
+            missing = sorted(set(channels) - set(names))
+            if missing:
+                raise ValueError(f"{path}: the recording has no channel {', '.join(missing)}")
+            kept = [i for i, name in enumerate(names) if name in channels]
+            samples, noise = [rows[kept] for rows in samples], noise[:, kept]
+            maps = [m | {"channels": [names[i] for i in kept]} for m in maps]
         t_first, t_last = maps[0]["t0_ns"], maps[-1]["t0_ns"]
         return cls(maps, samples, noise, t_last - t_first + NS)
 
@@ -144,10 +170,14 @@ class ReplayVehicle:
         return msgpack.packb(m, use_bin_type=True)
 
 
-def replay_fleet(paths: Sequence[Path], count: int, *, fleet: str = "demo", seed: int = 1) -> list[ReplayVehicle]:
-    """``count`` vehicles spread over the cached runs, each starting at its own second."""
+def replay_fleet(paths: Sequence[Path], count: int, *, fleet: str = "demo", seed: int = 1,
+                 channels: Sequence[str] | None = None) -> list[ReplayVehicle]:
+    """``count`` vehicles spread over the cached runs, each starting at its own second.
+
+    ``channels``: the frames carry only these (e.g. :data:`INDICATOR_CHANNELS`); default all 14.
+    """
     rng = np.random.default_rng(seed)
-    runs = [_Run.load(path, rng) for path in paths]
+    runs = [_Run.load(path, rng, channels) for path in paths]
     vehicles = []
     for i in range(count):
         run = runs[i % len(runs)]

@@ -83,6 +83,7 @@ def adhesion(*args: str) -> list[str]:
 class Outcome:
     vehicles: int
     duration_s: float
+    channels: str = "all 14"  # what the fleet sends (its --channels)
     published: int = 0
     counters: dict[str, float] = field(default_factory=dict)
     rejected: dict[str, int] = field(default_factory=dict)
@@ -279,10 +280,10 @@ def children_of(pid: int, expected: int, timeout_s: float = 60.0) -> list[int]:
 
 
 def run_once(vehicles: int, duration_s: float, *, keep: Path | None, drain_timeout_s: float, warmup_s: float,
-             ingest_workers: int = 1, database: str = "sqlite", pin: bool = False) -> Outcome:
+             ingest_workers: int = 1, database: str = "sqlite", pin: bool = False, channels: str | None = None) -> Outcome:
     with private_database(database) as database_url:
         outcome = _run_once(vehicles, duration_s, keep=keep, drain_timeout_s=drain_timeout_s, warmup_s=warmup_s,
-                            ingest_workers=ingest_workers, database_url=database_url, pin=pin)
+                            ingest_workers=ingest_workers, database_url=database_url, pin=pin, channels=channels)
     outcome.database = database
     return outcome
 
@@ -293,8 +294,8 @@ def _pinned(cpu: int | None):  # type: ignore[no-untyped-def]
 
 
 def _run_once(vehicles: int, duration_s: float, *, keep: Path | None, drain_timeout_s: float, warmup_s: float,
-              ingest_workers: int, database_url: str | None, pin: bool = False) -> Outcome:
-    outcome = Outcome(vehicles, duration_s, warmup_s=warmup_s, ingest_workers=ingest_workers)
+              ingest_workers: int, database_url: str | None, pin: bool = False, channels: str | None = None) -> Outcome:
+    outcome = Outcome(vehicles, duration_s, warmup_s=warmup_s, ingest_workers=ingest_workers, channels=channels or "all 14")
     with tempfile.TemporaryDirectory(prefix="bench-load-") as tmp:
         workdir = keep or Path(tmp)
         workdir.mkdir(parents=True, exist_ok=True)
@@ -318,7 +319,7 @@ def _run_once(vehicles: int, duration_s: float, *, keep: Path | None, drain_time
                 started = time.monotonic()
                 fleet = subprocess.Popen(
                     adhesion("fleet", "--vehicles", str(vehicles), "--duration", str(duration_s), "--prerecorded",
-                             "--connect", endpoint, "--publish-log", str(publish_log)),
+                             "--connect", endpoint, "--publish-log", str(publish_log), *(("--channels", channels) if channels else ())),
                     env=env, cwd=workdir, stdout=fleet_out, stderr=subprocess.STDOUT, preexec_fn=_pinned(1 if pin else None))
                 outcome.affinity = {"serve": cpus_of(serve.pid), "fleet": cpus_of(fleet.pid)}
                 with CpuSampler({"serve": serve.pid, "fleet": fleet.pid, **workers}) as sampler:
@@ -438,6 +439,7 @@ def report(o: Outcome) -> None:
     fleet_ms = 1e3 * o.fleet_publish_cpu_s / max(o.published, 1)
     rows = [
         ("vehicles × seconds", f"{o.vehicles} × {o.duration_s:g}"),
+        ("channels per frame", o.channels),
         ("ingest workers (serve's own + children), database", f"{o.ingest_workers}, {o.database}"),
         ("load average before / after (1, 5, 15 min)", " / ".join(" ".join(f"{x:.2f}" for x in load) for load in (o.load_before, o.load_after))
          + f"  ({os.cpu_count()} cores)"),
@@ -495,6 +497,8 @@ def main() -> int:
                         help="serve (router, API, its workers) on CPU 0 and the fleet on CPU 1: one worker's capacity on one core")
     parser.add_argument("--database", choices=("sqlite", "postgresql"), default="sqlite",
                         help="SQLite in the run's directory, or a private database on the local PostgreSQL (ADHESION_TEST_POSTGRES_URL)")
+    parser.add_argument("--channels", default=None, metavar="LIST",
+                        help="the fleet's --channels ('indicators': the issue's 10 channels; default all 14)")
     args = parser.parse_args()
     try:
         counts = [int(n) for n in args.sweep.split(",")] if args.sweep else [args.vehicles]
@@ -506,7 +510,7 @@ def main() -> int:
     best = None
     for n in counts:
         outcome = run_once(n, args.duration, keep=args.keep / str(n) if args.keep else None, drain_timeout_s=args.drain_timeout, warmup_s=args.warmup,
-                           ingest_workers=args.ingest_workers, database=args.database, pin=args.pin)
+                           ingest_workers=args.ingest_workers, database=args.database, pin=args.pin, channels=args.channels)
         report(outcome)
         if not outcome.holds:
             break

@@ -38,7 +38,7 @@ sys.path.insert(0, str(ROOT))
 
 from backend.codec import FRAMES_ALL_KEYEXPR, Frame, decode_frame  # noqa: E402
 from backend.core.config import Settings  # noqa: E402
-from backend.fleet.prerecorded import prerecord, replay_fleet  # noqa: E402
+from backend.fleet.prerecorded import channel_list, prerecord, replay_fleet  # noqa: E402
 from backend.ingest.runtime import build_ingest  # noqa: E402
 from backend.network.files import read_network_file  # noqa: E402
 from backend.pipeline import vehicle_stream  # noqa: E402
@@ -91,10 +91,10 @@ def _prepare(url: str) -> None:
         subprocess.run([sys.executable, "-m", "backend.cli", *args], env=env, check=True, stdout=subprocess.DEVNULL)
 
 
-def _seconds_of_payloads(vehicles: int, seconds: int, settings: Settings) -> list[list[tuple[str, bytes]]]:
+def _seconds_of_payloads(vehicles: int, seconds: int, settings: Settings, channels: str | None = None) -> list[list[tuple[str, bytes]]]:
     """(key, payload) of every vehicle, second by second, ending now (so that none is from the future)."""
     lines = read_network_file(str(resources.files("backend.data").joinpath("demo_network.geojson"))).lines
-    fleet = replay_fleet(prerecord(lines, settings.zone), vehicles)
+    fleet = replay_fleet(prerecord(lines, settings.zone), vehicles, channels=channel_list(channels))
     start = time.time_ns() - (seconds + 2) * NS
     for vehicle in fleet:
         vehicle.due(start)  # fixes each vehicle's phase
@@ -109,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
         service = build_ingest(settings, engine, MemoryTransport(), FRAMES_ALL_KEYEXPR)  # the production sink
         sink = service.sink
         profiled_s = args.seconds // 2 if args.profile else 0  # after the timed seconds: cProfile slows what it watches
-        seconds = _seconds_of_payloads(args.vehicles, args.warmup + args.seconds + profiled_s, settings)
+        seconds = _seconds_of_payloads(args.vehicles, args.warmup + args.seconds + profiled_s, settings, args.channels)
         batch = args.batch or max(1, args.vehicles // 4)
         profile = cProfile.Profile(time.thread_time)
         totals = {phase: [0.0, 0.0, 0.0, 0, 0.0] for phase in ("warm-up", "steady", "profiled")}  # decode, sink, push, frames, wall
@@ -141,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
             profile.disable()
         finally:
             engine.dispose()
-    print(f"{args.vehicles} vehicles, {args.warmup} s warm-up + {args.seconds} s, batches of {batch} frames, {args.database}; "
+    print(f"{args.vehicles} vehicles, {args.channels or 'all 14'} channels, {args.warmup} s warm-up + {args.seconds} s, batches of {batch} frames, {args.database}; "
           f"load average {os.getloadavg()[0]:.2f} ({os.cpu_count()} cores)")
     for phase, (decode_s, sink_s, push_s, count, wall_s) in totals.items():
         if not count or phase == "profiled":
@@ -171,6 +171,8 @@ def main() -> int:
     parser.add_argument("--warmup", type=int, default=15, help="seconds first, timed apart (estimators built, windows filling)")
     parser.add_argument("--batch", type=int, default=0, help="frames per batch (default: a quarter of the vehicles, as at 0.25 s)")
     parser.add_argument("--database", choices=("sqlite", "postgresql"), default="sqlite")
+    parser.add_argument("--channels", default=None, metavar="LIST",
+                        help="frames with only these channels ('indicators': the load issue's 10; default all 14)")
     parser.add_argument("--profile", type=int, default=25, metavar="K", help="print the top K functions of the steady state (0: no cProfile)")
     args = parser.parse_args()
     if args.vehicles < 1 or args.seconds < 1 or args.warmup < 0:

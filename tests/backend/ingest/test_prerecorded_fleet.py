@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from backend.codec import Frame, decode_frame
-from backend.fleet.prerecorded import prerecord, replay_fleet
+from backend.fleet.prerecorded import INDICATOR_CHANNELS, channel_list, prerecord, replay_fleet
 from backend.network.files import read_network_file
 from estimator.vehicles import VEHICLE_CLASSES
 
@@ -49,3 +49,27 @@ def test_each_vehicle_publishes_valid_frames_as_itself(runs: list[Path]) -> None
     a, b = frames["sim0001"][0], frames["sim0003"][0]
     assert not np.array_equal(a.samples, b.samples)
     assert (a.lat, a.lon) != (b.lat, b.lon)
+
+
+def test_a_fleet_can_send_only_the_indicator_channels(runs: list[Path]) -> None:
+    full, ten = replay_fleet(runs, 2, seed=3), replay_fleet(runs, 2, seed=3, channels=INDICATOR_CHANNELS)
+    now = time.time_ns()
+    for a, b in zip(full, ten, strict=True):
+        a.due(now), b.due(now)  # each vehicle's phase fixed, as a publisher's first tick does
+        (_, whole), (_, part) = a.due(now + 2 * NS)[0], b.due(now + 2 * NS)[0]
+        fa = decode_frame(whole, key=a.key, vehicle_classes=VEHICLE_CLASSES, now_ns=now + 3 * NS)
+        fb = decode_frame(part, key=b.key, vehicle_classes=VEHICLE_CLASSES, now_ns=now + 3 * NS)
+        assert isinstance(fa, Frame) and isinstance(fb, Frame)
+        assert len(fa.channels) == 14 and sorted(fb.channels) == sorted(INDICATOR_CHANNELS)
+        # the same samples on the channels kept (same seed: same gain and noise draws)
+        for name in fb.channels:
+            assert np.array_equal(fb.samples[fb.channels.index(name)], fa.samples[fa.channels.index(name)])
+
+
+def test_channel_lists_are_checked(runs: list[Path]) -> None:
+    assert channel_list(None) is None and channel_list("indicators") == INDICATOR_CHANNELS
+    assert channel_list("w1.ay, w1.wz,w1.ay") == ("w1.ay", "w1.wz")
+    with pytest.raises(ValueError, match="comma-separated"):
+        channel_list("w1.ay,,w1.wz")
+    with pytest.raises(ValueError, match="no channel w9.ay"):
+        replay_fleet(runs, 1, channels=("w1.ay", "w9.ay"))
