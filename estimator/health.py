@@ -193,102 +193,74 @@ def frame_statistics(samples: npt.ArrayLike, full_scale: npt.ArrayLike | None = 
         raise ValueError("samples must be (n_channels, n_samples) with n_samples >= 1")
     n = x.shape[1]
     # float32 frames stay float32 (no copy); the sums accumulate in float64. The ufuncs' own
-    # reductions: what x.mean / x.max / np.count_nonzero(axis=...) compute, without their wrappers
+    # reductions: what x.mean(axis=1, dtype=np.float64) computes, without its wrappers
     mean = np.add.reduce(x, axis=1, dtype=np.float64) / n
     # x.std(axis=1, dtype=np.float64) as numpy computes it (deviations from this same mean, squared,
     # summed, divided by n, square root), without computing the mean a second time
     deviation = x - mean[:, None]
     np.multiply(deviation, deviation, out=deviation)
     std = np.sqrt(np.add.reduce(deviation, axis=1) / n)
-    hi, lo = np.maximum.reduce(x, axis=1), np.minimum.reduce(x, axis=1)
-    tol = 1e-6 * np.maximum(np.abs(hi), np.abs(lo)) + 1e-12  # in the samples' own precision
-    upper, lower = hi - tol, lo + tol  # samples at or beyond these sit on the second's extremes
     limit = None
     if full_scale is not None:
         fs = np.asarray(full_scale, dtype=np.float64)
         known = np.isfinite(fs) & (fs > 0)
         if known.any():
             limit = np.where(known, fs * (1.0 - 1e-6), np.inf)
-    if x.dtype in _KERNEL_DTYPES:
-        extreme, longest, on_rail = _row_counts_compiled(x, upper, lower, limit)
-    else:
-        extreme, longest, on_rail = _row_counts(x, upper, lower, limit)
-    rail = on_rail / n if limit is not None else np.zeros(x.shape[0])
-    return FrameStatistics(mean, std, longest, extreme / n, extreme.astype(np.int64), rail, n)
-
-
-#: Sample types the compiled counts take (native byte order); others go through numpy.
-_KERNEL_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
-
-
-def _row_counts(x: FloatArray, upper: FloatArray, lower: FloatArray, limit: FloatArray | None) -> tuple[npt.NDArray[np.int64], ...]:
-    """Per row: samples on the second's extremes (the larger of the two counts), the longest run
-    of identical consecutive samples away from them, and the samples on the rail (0 without
-    ``limit``), with numpy; :func:`_row_counts_kernel` computes the same in one pass."""
-    n = x.shape[1]
-    at_hi = np.add.reduce(x >= upper[:, None], axis=1, dtype=np.intp)
-    at_lo = np.add.reduce(x <= lower[:, None], axis=1, dtype=np.intp)
-    extreme = np.maximum(at_hi, at_lo)
-    longest = np.ones(x.shape[0], dtype=np.int64)
-    if n > 1:
-        same = x[:, 1:] == x[:, :-1]
-        rows = np.nonzero(np.logical_or.reduce(same, axis=1))[0]  # a healthy channel never repeats: usually none
-        if rows.size:
-            # repeats on the second's extremes are clipping (saturated), not a frozen value
-            xr = x[rows, 1:]
-            edge = (xr >= upper[rows][:, None]) | (xr <= lower[rows][:, None])
-            same = same[rows] & ~edge
-            index = np.arange(n - 1)
-            # index of the last change at or before each position: a run of repeats ends there
-            last_change = np.maximum.accumulate(np.where(same, -1, index), axis=1)
-            longest[rows] = np.where(same, index - last_change, 0).max(axis=1) + 1
-    on_rail = np.zeros(x.shape[0], dtype=np.int64)
-    if limit is not None:
-        on_rail = np.add.reduce(np.abs(x) >= limit[:, None], axis=1, dtype=np.int64)
-    return extreme, longest, on_rail
-
-
-def _row_counts_compiled(x: FloatArray, upper: FloatArray, lower: FloatArray, limit: FloatArray | None) -> tuple[npt.NDArray[np.int64], ...]:
-    """:func:`_row_counts` in one compiled pass over the samples (a dozen numpy calls fewer per frame)."""
+    if x.dtype not in _KERNEL_DTYPES:
+        # a native type the kernel takes: byte-swapped floats keep theirs; float16 is widened to
+        # float32, long double rounded to float64 (their tolerance on the extremes is then computed
+        # in that type)
+        x = x.astype(np.float32 if x.dtype.itemsize <= 4 else np.float64)
+    eps, tiny = x.dtype.type(1e-6), x.dtype.type(1e-12)
     rows = x.shape[0]
     extreme, longest, on_rail = np.empty(rows, dtype=np.int64), np.empty(rows, dtype=np.int64), np.empty(rows, dtype=np.int64)
-    _row_counts_kernel(x, upper, lower, np.full(rows, np.inf) if limit is None else limit, extreme, longest, on_rail)
-    if limit is None:
-        on_rail[:] = 0  # no rail known (the infinite one stood in for it: infinite samples reach it)
-    return extreme, longest, on_rail
+    _row_counts(x, eps, tiny, _NO_RAIL if limit is None else limit, extreme, longest, on_rail)
+    return FrameStatistics(mean, std, longest, extreme / n, extreme, on_rail / n, n)
+
+
+#: Sample types the compiled counts take (native byte order); others are converted.
+_KERNEL_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
+#: The ``limit`` of :func:`_row_counts` when no full scale is known.
+_NO_RAIL = np.empty(0)
 
 
 @numba.njit(cache=True, fastmath=False)
-def _row_counts_kernel(x, upper, lower, limit, extreme, longest, on_rail):  # pragma: no cover - compiled
-    """Fill ``extreme``, ``longest`` and ``on_rail`` per row of ``x``, as :func:`_row_counts` does.
+def _row_counts(x, eps, tiny, limit, extreme, longest, on_rail):  # pragma: no cover - compiled
+    """Fill, per row of ``x``: ``extreme``, the samples on the second's extremes (the larger of the
+    two counts); ``longest``, the longest run of identical consecutive samples away from them; and
+    ``on_rail``, the samples with ``|x| >= limit`` (0 where ``limit`` is empty: no full scale known).
 
-    The comparisons are those of numpy on the same types (the samples' own precision against
-    ``upper``/``lower``; ``|x|`` against the float64 ``limit``), so the counts are the same.
+    The extremes are the samples at or beyond ``maximum - tol`` or ``minimum + tol``, with
+    ``tol = eps · max(|maximum|, |minimum|) + tiny`` computed in the samples' own type (``eps`` and
+    ``tiny`` are of it: 1e-6 and 1e-12); a NaN in a row makes both NaN (as ``np.maximum.reduce``
+    does), and then no sample is on them. ``|x|`` is compared with the float64 ``limit``.
     """
-    for i in range(x.shape[0]):
-        hi, lo, rail_at = upper[i], lower[i], limit[i]
-        at_hi, at_lo, rail, run, best = 0, 0, 0, 0, 0
-        for j in range(x.shape[1]):
-            v = x[i, j]
-            edge = False
-            if v >= hi:
-                at_hi += 1
-                edge = True
-            if v <= lo:
-                at_lo += 1
-                edge = True
-            if abs(v) >= rail_at:
-                rail += 1
+    rows, m = x.shape
+    for i in range(rows):
+        row = x[i]
+        hi, lo = row[0], row[0]
+        for j in range(1, m):
+            v = row[j]
+            # a NaN, once there, stays (v > NaN is false), as in np.maximum.reduce; all in the row's type
+            hi = v if (v > hi or v != v) else hi
+            lo = v if (v < lo or v != v) else lo
+        a, b = abs(hi), abs(lo)
+        tol = eps * (a if (a >= b or a != a) else b) + tiny
+        upper, lower = hi - tol, lo + tol
+        at_hi, at_lo, run, best = int(row[0] >= upper), int(row[0] <= lower), 0, 0
+        for j in range(1, m):
+            v = row[j]
+            up, down = v >= upper, v <= lower
+            at_hi += up
+            at_lo += down
             # a repeat of the previous sample, unless on an extreme (clipping: saturated, not frozen)
-            if j > 0 and v == x[i, j - 1] and not edge:
-                run += 1
-                if run > best:
-                    best = run
-            else:
-                run = 0
-        extreme[i] = max(at_hi, at_lo)
-        longest[i] = best + 1
-        on_rail[i] = rail
+            run = (run + 1) * (v == row[j - 1] and not (up or down))
+            best = max(best, run)
+        rail = 0
+        if limit.size:
+            for j in range(m):
+                rail += abs(row[j]) >= limit[i]
+        extreme[i], longest[i], on_rail[i] = max(at_hi, at_lo), best + 1, rail
 
 
 def quantity_of(channel: str) -> str:
@@ -343,7 +315,9 @@ class _Layout:
     bias_limit: FloatArray
     zero_level: FloatArray
     drift_candidates: npt.NDArray[np.bool_]  # yaw rates with fewer than 3 siblings
-    groups: tuple[npt.NDArray[np.intp], ...]  # positions of each quantity with 3 or more channels
+    # positions of each quantity with 3 or more channels, one group after another, and where each starts and ends
+    group_members: npt.NDArray[np.intp]
+    group_bounds: npt.NDArray[np.intp]
     nan: FloatArray  # read-only NaN per channel: copied, cheaper than np.full every frame
     zero: FloatArray  # read-only zero per channel
 
@@ -351,11 +325,8 @@ class _Layout:
     def of(channels: tuple[str, ...], thresholds: HealthThresholds) -> _Layout:
         quantities = tuple(quantity_of(name) for name in channels)
         limits = [thresholds.limits.get(q) for q in quantities]
-        groups = tuple(
-            np.array([i for i, other in enumerate(quantities) if other == q], dtype=np.intp)
-            for q in sorted(set(quantities))
-            if quantities.count(q) >= 3 and thresholds.limits.get(q) is not None
-        )
+        groups = [[i for i, other in enumerate(quantities) if other == q] for q in sorted(set(quantities))
+                  if quantities.count(q) >= 3 and thresholds.limits.get(q) is not None]
         return _Layout(
             quantities,
             np.array([lim is not None for lim in limits]),
@@ -363,7 +334,8 @@ class _Layout:
             np.array([lim.bias_limit if lim else math.inf for lim in limits]),
             np.array([lim.zero_level if lim else 0.0 for lim in limits]),
             np.array([q == "wz" and quantities.count(q) < 3 and lim is not None for q, lim in zip(quantities, limits)]),
-            groups,
+            np.array([i for group in groups for i in group], dtype=np.intp),
+            np.cumsum([0] + [len(group) for group in groups], dtype=np.intp),
             _read_only(np.full(len(channels), math.nan)),
             _read_only(np.zeros(len(channels))),
         )
@@ -376,14 +348,18 @@ def _read_only(values: np.ndarray) -> np.ndarray:
 
 def _fault_codes(layout: _Layout, stats: FrameStatistics, rate_hz: float, th: HealthThresholds, quiet: FloatArray) -> npt.NDArray[np.int8]:
     """Vectorised per-second detectors (dead, stuck, saturated) → codes per channel."""
-    min_run = max(5, int(math.ceil(th.stuck_run_s * rate_hz)))
-    min_extreme = max(3, int(math.ceil(th.saturated_share * stats.n_samples)))
+    min_run, min_extreme = _min_counts(rate_hz, stats.n_samples, th)
     codes = np.empty(len(layout.quantities), dtype=np.int8)
     # one compiled pass instead of some twenty numpy calls on arrays of a dozen channels
     _fault_codes_kernel(stats.std, stats.mean, stats.longest_run, stats.extreme_count, stats.extreme_share, stats.rail_share,
                         layout.known, layout.dead_std, layout.zero_level, np.asarray(quiet, dtype=np.float64),
                         float(th.quiet_ratio), float(th.saturated_share), min_run, min_extreme, codes)
     return codes
+
+
+def _min_counts(rate_hz: float, n_samples: int, th: HealthThresholds) -> tuple[int, int]:
+    """The repeats that make a run stuck and the samples on an extreme that can make a second saturated."""
+    return max(5, int(math.ceil(th.stuck_run_s * rate_hz))), max(3, int(math.ceil(th.saturated_share * n_samples)))
 
 
 @numba.njit(cache=True, fastmath=False, error_model="numpy")
@@ -550,10 +526,10 @@ class ChannelLevels:
 class ChannelHealthMonitor:
     """Health of every channel of one vehicle; feed it each frame, in order.
 
-    State is kept in arrays indexed by channel, so one update costs a few dozen numpy calls and
-    four compiled loops (the counts of :func:`frame_statistics`, the per-second detectors, the
-    exponential means and the hysteresis; see :func:`compile_kernels`) whatever the number of
-    channels.
+    State is kept in arrays indexed by channel, so one update costs some two dozen numpy calls
+    (most of them allocations) and two compiled loops (the counts of :func:`frame_statistics`;
+    the rest of the second in :func:`_update_kernel`: detectors, exponential means, bias and
+    hysteresis; see :func:`compile_kernels`) whatever the number of channels.
 
     Parameters
     ----------
@@ -648,56 +624,39 @@ class ChannelHealthMonitor:
         layout, idx = self._layout(names)
         stats = frame_statistics(samples, full_scale)
         moving = speed_mps >= MOVING_SPEED_MPS
-        duration = stats.n_samples / rate_hz
         refs = _reference_arrays(reference, names)
-        quiet = layout.nan.copy()
-        if moving:
-            own = self._log_std_s[idx] >= 60.0
-            quiet[own] = np.exp(self._log_std[idx[own]])
-            if refs is not None:
-                quiet = np.where(np.isfinite(refs.moving_std), refs.moving_std, quiet)
-        codes = _fault_codes(layout, stats, rate_hz, th, quiet)
-        sound = codes == 0
-        current = self._fault[idx]
-        # levels: only from seconds the channel itself looks sound, so a fault does not drag them
-        sound_idx, sound_mean = idx[sound], stats.mean[sound]
-        _ema_into(self._level, self._level_s, sound_idx, sound_mean, duration, th.bias_tau_s)
-        _ema_into(self._drift, self._drift_s, sound_idx, sound_mean, duration, th.drift_tau_s)
-        steady = sound & (current == 0)
-        if moving:
-            _ema_into(self._log_std, self._log_std_s, idx[steady], np.log(np.maximum(stats.std[steady], 1e-12)), duration, 120.0)
-        # bias against the siblings, less what is normal for the channel in the fleet
-        offsets = layout.nan.copy()
-        level = self._level[idx]
-        warm = sound & ((current == 0) | (current == _BIASED)) & (self._level_s[idx] >= th.bias_tau_s)
-        for group in layout.groups:
-            members = group[warm[group]]
-            if members.size >= 3:  # with two, a difference cannot say which one is wrong
-                offsets[members] = level[members] - _median(level[members])
-        ref_offset, limit = layout.zero, layout.bias_limit
-        if refs is not None:
-            ref_offset = refs.offset
-            limit = np.maximum(limit, th.fleet_sigmas * refs.spread)
-        excess = offsets - ref_offset
-        with np.errstate(invalid="ignore"):
-            biased = sound & (np.abs(excess) > limit)
-            drifting = (sound & ~biased & layout.drift_candidates & (self._drift_s[idx] >= th.drift_tau_s)
-                        & (np.abs(self._drift[idx]) > layout.bias_limit))
-        codes[biased | drifting] = _BIASED
-        self._advance(idx, codes, current, time_s, stats, excess, limit, drifting)
-        fine = (codes == 0) & (self._fault[idx] == 0)
-        self.levels = ChannelLevels(names, np.where(codes == 0, offsets, math.nan),
-                                    np.where(fine & moving, stats.std, math.nan))
+        min_run, min_extreme = _min_counts(rate_hz, stats.n_samples, th)
+        n = idx.size
+        codes, current = np.empty(n, dtype=np.int8), np.empty(n, dtype=np.int8)
+        offsets, excess, limit = np.empty(n), np.empty(n), np.empty(n)
+        drifting, tripping = np.empty(n, dtype=np.bool_), np.empty(n, dtype=np.bool_)
+        level_offset, level_std = np.empty(n), np.empty(n)
+        # numpy's exp and log, outside the kernel (its vectorised forms and libm's may differ in the last bit);
+        # the kernel reads them only while moving
+        own_quiet = np.exp(self._log_std[idx])
+        log_std = np.log(np.maximum(stats.std, 1e-12))
+        fleet = (layout.nan, layout.zero, layout.zero) if refs is None else (refs.moving_std, refs.offset, refs.spread)
+        cleared, tripped = _update_kernel(
+            idx, stats.std, stats.mean, stats.longest_run, stats.extreme_count, stats.extreme_share, stats.rail_share,
+            log_std, own_quiet, layout.known, layout.dead_std, layout.zero_level, layout.bias_limit, layout.drift_candidates,
+            layout.group_members, layout.group_bounds, refs is not None, *fleet,
+            self._level, self._level_s, self._drift, self._drift_s, self._log_std, self._log_std_s,
+            self._ring, self._ring_pos, self._clean_run, self._fault, self._since,
+            moving, stats.n_samples / rate_hz, float(th.quiet_ratio), float(th.saturated_share), min_run, min_extreme,
+            float(th.bias_tau_s), float(th.drift_tau_s), float(th.fleet_sigmas),
+            int(th.trip_window_s), int(th.clear_seconds), int(th.trip_seconds),
+            codes, current, offsets, excess, limit, drifting, tripping, level_offset, level_std)
+        if cleared:
+            self._faulty = None
+        if tripped:
+            self._trip(idx, tripping, codes, time_s, stats, excess, limit, drifting)
+        self.levels = ChannelLevels(names, level_offset, level_std)
         return self.unhealthy
 
-    def _advance(self, idx: npt.NDArray[np.intp], codes: npt.NDArray[np.int8], current: npt.NDArray[np.int8], time_s: float,
-                 stats: FrameStatistics, excess: FloatArray, limit: FloatArray, drifting: npt.NDArray[np.bool_]) -> None:
-        """Hysteresis: trip on enough faulty seconds in the window, clear after a clean run."""
+    def _trip(self, idx: npt.NDArray[np.intp], tripping: npt.NDArray[np.bool_], codes: npt.NDArray[np.int8], time_s: float,
+              stats: FrameStatistics, excess: FloatArray, limit: FloatArray, drifting: npt.NDArray[np.bool_]) -> None:
+        """Flag the channels :func:`_update_kernel` found tripping: which fault, since when, and the figure behind it."""
         th = self.thresholds
-        tripping = np.empty(idx.size, dtype=np.bool_)
-        if _advance_kernel(idx, codes, current, self._ring, self._ring_pos, self._clean_run, self._fault, self._since,
-                           int(th.trip_window_s), int(th.clear_seconds), int(th.trip_seconds), tripping):
-            self._faulty = None  # some cleared
         for pos in np.nonzero(tripping)[0].tolist():
             self._faulty = None
             i = int(idx[pos])
@@ -759,7 +718,7 @@ class ChannelHealthMonitor:
 @numba.njit(cache=True, fastmath=False)
 def _advance_kernel(idx, codes, current, ring, ring_pos, clean_run, fault, since, window_s, clear_seconds, trip_seconds,
                     tripping):  # pragma: no cover - compiled
-    """The counting part of :meth:`ChannelHealthMonitor._advance`, per channel, in place.
+    """Hysteresis, per channel, in place (the flags' names and figures: :meth:`ChannelHealthMonitor._trip`).
 
     Puts each second's code in the channel's ring, counts its clean run, clears a faulty channel
     after ``clear_seconds`` clean seconds, and marks in ``tripping`` the healthy channels faulty
@@ -806,39 +765,108 @@ def compile_kernels() -> None:
     _compiled = True
 
 
-def _ema_into(value: FloatArray, seconds: FloatArray, idx: npt.NDArray[np.intp], sample: FloatArray, duration: float, tau: float) -> None:
-    """Exponential means with the time constant ``tau`` [s], in place; a plain mean until ``tau`` is covered.
+@numba.njit(cache=True, fastmath=False, error_model="numpy")
+def _update_kernel(idx, std, mean, longest_run, extreme_count, extreme_share, rail_share, log_std_sample, own_quiet,
+                   known, dead_std, zero_level, bias_limit, drift_candidates, group_members, group_bounds,
+                   has_fleet, fleet_moving_std, fleet_offset, fleet_spread,
+                   level, level_s, drift, drift_s, log_std, log_std_s, ring, ring_pos, clean_run, fault, since,
+                   moving, duration, quiet_ratio, saturated_share, min_run, min_extreme, bias_tau, drift_tau, fleet_sigmas,
+                   window_s, clear_seconds, trip_seconds,
+                   codes, current, offsets, excess, limit, drifting, tripping, level_offset, level_std):  # pragma: no cover - compiled
+    """One frame of :meth:`ChannelHealthMonitor.update` after its statistics, in place; returns
+    whether some channel cleared, and whether some trips (marked in ``tripping``, for the caller
+    to name the fault: :meth:`ChannelHealthMonitor._trip`).
 
-    ``seconds`` holds the seconds of data behind each mean.
+    In the order of the steps, each over every channel before the next: the quiet reference (the
+    fleet's where it has one, else ``own_quiet``, the channel's own once it has 60 s of it; only
+    while ``moving``), the per-second codes (:func:`_fault_codes_kernel`), the exponential means
+    of the sound channels (:func:`_ema_step`: level, drift, and while moving the log-std of those
+    also not flagged), the offsets of the warm levels from their group's median (groups of 3 or
+    more warm members), the bias and drift tests, the hysteresis (:func:`_advance_kernel`) and the
+    levels for the fleet (``level_offset``, ``level_std``). Comparisons and the arithmetic of
+    the numpy form it replaced, operation for operation (``fastmath`` off); ``log_std_sample``
+    and ``own_quiet`` come from numpy (its ``log`` and ``exp``). Outputs: ``codes``, ``current``
+    (the flags before this frame), ``offsets``, ``excess``, ``limit``, ``drifting``, ``tripping``,
+    ``level_offset``, ``level_std``.
     """
-    if idx.size:
-        _ema_kernel(value, seconds, idx, sample, float(duration), float(tau))
+    n = idx.size
+    quiet = np.full(n, np.nan)
+    if moving:
+        for k in range(n):
+            if log_std_s[idx[k]] >= 60.0:
+                quiet[k] = own_quiet[k]
+            if has_fleet and math.isfinite(fleet_moving_std[k]):
+                quiet[k] = fleet_moving_std[k]
+    _fault_codes_kernel(std, mean, longest_run, extreme_count, extreme_share, rail_share, known, dead_std, zero_level, quiet,
+                        quiet_ratio, saturated_share, min_run, min_extreme, codes)
+    for k in range(n):
+        current[k] = fault[idx[k]]
+    # levels: only from seconds the channel itself looks sound, so a fault does not drag them
+    for k in range(n):
+        if codes[k] == 0:
+            _ema_step(level, level_s, idx[k], mean[k], duration, bias_tau)
+    for k in range(n):
+        if codes[k] == 0:
+            _ema_step(drift, drift_s, idx[k], mean[k], duration, drift_tau)
+    if moving:
+        for k in range(n):
+            if codes[k] == 0 and current[k] == 0:
+                _ema_step(log_std, log_std_s, idx[k], log_std_sample[k], duration, 120.0)
+    # bias against the siblings, less what is normal for the channel in the fleet
+    levels = np.empty(n)
+    warm = np.empty(n, dtype=np.bool_)
+    for k in range(n):
+        levels[k] = level[idx[k]]
+        warm[k] = codes[k] == 0 and (current[k] == 0 or current[k] == _BIASED) and level_s[idx[k]] >= bias_tau
+        offsets[k] = np.nan
+    for g in range(group_bounds.size - 1):
+        members = group_members[group_bounds[g]:group_bounds[g + 1]]
+        members = members[warm[members]]
+        if members.size >= 3:  # with two, a difference cannot say which one is wrong
+            ordered = np.sort(levels[members])
+            median = 0.5 * (ordered[(members.size - 1) // 2] + ordered[members.size // 2])
+            for m in members:
+                offsets[m] = levels[m] - median
+    for k in range(n):
+        i = idx[k]
+        lim = bias_limit[k]
+        if has_fleet:
+            wide = fleet_sigmas * fleet_spread[k]
+            lim = lim if (lim >= wide or lim != lim) else wide  # np.maximum: NaN wins
+        limit[k] = lim
+        excess[k] = offsets[k] - (fleet_offset[k] if has_fleet else 0.0)
+        sound = codes[k] == 0
+        biased = sound and abs(excess[k]) > lim
+        drifting[k] = (sound and not biased and drift_candidates[k] and drift_s[i] >= drift_tau
+                       and abs(drift[i]) > bias_limit[k])
+        if biased or drifting[k]:
+            codes[k] = _BIASED
+    cleared = _advance_kernel(idx, codes, current, ring, ring_pos, clean_run, fault, since, window_s, clear_seconds,
+                              trip_seconds, tripping)
+    for k in range(n):
+        level_offset[k] = offsets[k] if codes[k] == 0 else np.nan
+        level_std[k] = std[k] if (moving and codes[k] == 0 and fault[idx[k]] == 0) else np.nan
+    return cleared > 0, tripping.any()
 
 
 @numba.njit(cache=True, fastmath=False, error_model="numpy")
-def _ema_kernel(value, seconds, idx, sample, duration, tau):  # pragma: no cover - compiled
-    """:func:`_ema_into`'s update, channel by channel, in the operations (and order) numpy's
-    vectorised form used: ``weight = max(d/τ, d/(had + d))`` (1 for a first second),
-    ``old + weight · (sample − old)`` (no fused multiply-add: ``fastmath`` is off)."""
-    for k in range(idx.size):
-        i = idx[k]
-        had = seconds[i]
-        weight = 1.0
-        if had > 0.0:
-            by_tau, by_data = duration / tau, duration / (had + duration)
-            weight = by_tau if (by_tau >= by_data or by_tau != by_tau) else by_data  # np.maximum: NaN wins
-        old = value[i]
-        if math.isnan(old):
-            old = sample[k]
-        value[i] = old + weight * (sample[k] - old)
-        seconds[i] = had + duration
+def _ema_step(value, seconds, i, sample, duration, tau):  # pragma: no cover - compiled
+    """Exponential mean ``i`` with the time constant ``tau`` [s], in place: a plain mean until ``tau``
+    is covered (``seconds`` holds the seconds of data behind each mean).
 
-
-def _median(values: FloatArray) -> float:
-    """The median of a short array (np.median's overhead is most of its cost at this size)."""
-    ordered = np.sort(values)
-    n = ordered.size
-    return float(0.5 * (ordered[(n - 1) // 2] + ordered[n // 2]))
+    ``weight = max(d/τ, d/(had + d))`` (1 for a first second), ``old + weight · (sample − old)``,
+    in the operations (and order) of the numpy form it replaced (no fused multiply-add: ``fastmath``
+    is off)."""
+    had = seconds[i]
+    weight = 1.0
+    if had > 0.0:
+        by_tau, by_data = duration / tau, duration / (had + duration)
+        weight = by_tau if (by_tau >= by_data or by_tau != by_tau) else by_data  # np.maximum: NaN wins
+    old = value[i]
+    if math.isnan(old):
+        old = sample
+    value[i] = old + weight * (sample - old)
+    seconds[i] = had + duration
 
 
 def _detail(code: int, stats: FrameStatistics, i: int) -> str:

@@ -171,7 +171,7 @@ def test_warm_up_compiles_the_estimator_and_sensor_health_kernels_before_any_fra
         "from backend.pipeline.calibrations import Calibrations\n"
         "from estimator import health\n"
         "from estimator.estimation import model_based, multiple_model\n"
-        "kernels = (model_based._recursion, multiple_model._bank_quad_kernel, health._row_counts_kernel, health._ema_kernel)\n"
+        "kernels = (model_based._recursion, multiple_model._bank_quad_kernel, health._row_counts, health._update_kernel)\n"
         "before = [len(k.signatures) for k in kernels]\n"
         "seconds = warm_up_estimators(Calibrations.from_paths([]))\n"
         "print(before, [len(k.signatures) for k in kernels], seconds > 0)\n"
