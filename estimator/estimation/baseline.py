@@ -43,6 +43,8 @@ GYRO_BIAS_SIGMA = 0.2 * math.pi / 180.0
 YAW_GYROS = ("c.wz", "b1.wz", "b2.wz", "w1.wz", "w2.wz", "w3.wz", "w4.wz")
 #: Accelerometer noise density assumed for quality figures [m/s²/√Hz]: 500 µg/√Hz (axlebox MEMS).
 ACCEL_NOISE_DENSITY = 500e-6 * 9.80665
+#: Key of :meth:`WindowedEstimator._block_curvature` in a block's memo.
+_CURVATURE_KEY = ("windowed_block_curvature", YAW_GYROS)
 
 
 class WindowedEstimator:
@@ -196,12 +198,16 @@ class WindowedEstimator:
     # -- helpers ---------------------------------------------------------------------------
     @staticmethod
     def _block_curvature(block: SampleBlock) -> float:
-        """Mean curvature over the block from all yaw gyros present, ``κ = ω̄ / v`` [1/m]."""
-        channels = block.channels
-        rates = [block.mean(c) for c in YAW_GYROS if c in channels]
-        if not rates or block.speed_mps <= 0:
-            return 0.0
-        return np_mean(rates) / float(block.speed_mps)
+        """Mean curvature over the block from all yaw gyros present, ``κ = ω̄ / v`` [1/m].
+
+        Kept in the block's memo: every windowed estimator of the vehicle needs it.
+        """
+        kappa = block.memo.get(_CURVATURE_KEY)
+        if kappa is None:
+            rates = [block.mean(c) for c in YAW_GYROS if c in block.channels]
+            kappa = 0.0 if not rates or block.speed_mps <= 0 else np_mean(rates) / float(block.speed_mps)
+            block.memo[_CURVATURE_KEY] = kappa
+        return kappa  # type: ignore[return-value]
 
 
 class BaselineEstimator(WindowedEstimator):

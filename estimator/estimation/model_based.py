@@ -372,17 +372,15 @@ class BandPassIntegrator:
         hi = min(hi, 0.45 * rate_hz)
         outputs = self.OUTPUTS if derivative else self.OUTPUTS[:-1]
         self.names = tuple(name for name, _, _ in outputs)
+        #: Each output's filter (n_sections, 6) and input row (0 = ay, 1 = wz).
+        self.sos = [band_pass_integrator_sos(rate_hz, lo, hi, power) for _, _, power in outputs]
+        self.source = [row for _, row, _ in outputs]
         # All five or six filters of the body in one compiled call per block.
-        self._bank = SosBank([band_pass_integrator_sos(rate_hz, lo, hi, power) for _, _, power in outputs],
-                             [row for _, row, _ in outputs])
+        self._bank = SosBank(self.sos, self.source)
 
     def filter_rows(self, ay: FloatArray, wz: FloatArray) -> FloatArray:
         """The outputs of :meth:`__call__` as rows (n_outputs, n), in the order of :attr:`names`."""
         return self._bank(np.array([ay, wz]))
-
-    def filter_block(self, ay_wz: FloatArray) -> FloatArray:
-        """:meth:`filter_rows` of the rows ``[ay; wz]`` (2, n) of one array."""
-        return self._bank(ay_wz)
 
     def __call__(self, ay: FloatArray, wz: FloatArray) -> dict[str, FloatArray]:
         """Band-passed ``y, y', y'', ψ, ψ'`` (and ``ψ''``) [m, m/s, m/s², rad, rad/s, rad/s²]."""
@@ -637,26 +635,28 @@ INPUT_SIGNALS: tuple[str, ...] = ("b1.y", "b1.dy", "b1.psi", "b1.dpsi", "w1.y", 
 
 
 def _chain(w_int: BandPassIntegrator, b_int: BandPassIntegrator, filt: DiscreteFilter, x0: FloatArray,
-           w_prev: FloatArray, channels) -> tuple[FloatArray, dict[str, FloatArray]]:
-    """Band-pass integration of the four channels, then the filter (the whole linear chain).
+           w_prev: FloatArray, channels: dict[str, FloatArray]) -> tuple[FloatArray, dict[str, FloatArray]]:
+    """Band-pass integration of the four :data:`CHANNELS` (a mapping), then the filter (the whole linear chain)."""
+    names = _chain_names(w_int.names, b_int.names)
+    inputs = np.array([channels[c] for c in CHANNELS], dtype=np.float64)
+    x, rows = _chain_rows(_chain_bank(w_int, b_int), _input_rows(names), filt, x0, w_prev, inputs)
+    return x, dict(zip(names, rows, strict=True))
 
-    ``channels``: a mapping of the :data:`CHANNELS`, or their rows (4, n) float64 in that order.
+
+def _chain_bank(w_int: BandPassIntegrator, b_int: BandPassIntegrator) -> SosBank:
+    """Both bodies' filters in one bank over the rows of :data:`CHANNELS` (one compiled call per block);
+    its outputs are the rows named by :func:`_chain_names`."""
+    return SosBank(w_int.sos + b_int.sos, w_int.source + [2 + row for row in b_int.source])
+
+
+def _chain_rows(bank: SosBank, cols: npt.NDArray[np.intp], filt: DiscreteFilter, x0: FloatArray, w_prev: FloatArray,
+                inputs: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """The states and the band-passed signals (rows of :func:`_chain_bank`) of the rows ``inputs`` (4, n).
+
+    ``cols``: the positions of :data:`INPUT_SIGNALS` among the rows (:func:`_input_rows`): the
+    recursion reads ``w = [u; z]`` per sample from them in place.
     """
-    x, rows = _chain_rows(w_int, b_int, filt, x0, w_prev, channels)
-    return x, dict(zip(_chain_names(w_int.names, b_int.names), rows, strict=True))
-
-
-def _chain_rows(w_int: BandPassIntegrator, b_int: BandPassIntegrator, filt: DiscreteFilter, x0: FloatArray,
-                w_prev: FloatArray, channels) -> tuple[FloatArray, FloatArray]:
-    """:func:`_chain` with the band-passed signals as rows (n_signals, n), named by :func:`_chain_names`."""
-    if isinstance(channels, np.ndarray):
-        w_rows, b_rows = w_int.filter_block(channels[0:2]), b_int.filter_block(channels[2:4])
-    else:
-        w_rows = w_int.filter_rows(channels["w1.ay"], channels["w1.wz"])
-        b_rows = b_int.filter_rows(channels["b1.ay"], channels["b1.wz"])
-    rows = np.concatenate([w_rows, b_rows])
-    # w = [u; z] per sample: the recursion reads the rows of INPUT_SIGNALS in place
-    cols = _input_rows(_chain_names(w_int.names, b_int.names))
+    rows = bank(inputs)
     return _recursion(filt.phi, filt.g0, filt.g1, rows, cols, x0, w_prev), rows
 
 
@@ -794,8 +794,7 @@ class ModelBasedEstimator:
     def reset(self) -> None:
         self._rate: float | None = None
         self._next_t0: float | None = None
-        self._w_int: BandPassIntegrator | None = None
-        self._b_int: BandPassIntegrator | None = None
+        self._bank: SosBank | None = None
         self._filter: DiscreteFilter | None = None
         self._filter_speed = math.nan
         self._x = np.zeros(6)
@@ -811,9 +810,10 @@ class ModelBasedEstimator:
 
     def _start(self, rate_hz: float) -> None:
         self._rate = rate_hz
-        self._w_int = BandPassIntegrator(rate_hz, self.band_hz, derivative=True)
-        self._b_int = BandPassIntegrator(rate_hz, self.band_hz, derivative=False)
-        names = _chain_names(self._w_int.names, self._b_int.names)
+        w_int = BandPassIntegrator(rate_hz, self.band_hz, derivative=True)
+        b_int = BandPassIntegrator(rate_hz, self.band_hz, derivative=False)
+        self._bank = _chain_bank(w_int, b_int)
+        names = _chain_names(w_int.names, b_int.names)
         self._names = names
         self._input_cols = _input_rows(names)
         self._den_row = names.index(NORMALISERS[self.normaliser][0])
@@ -889,9 +889,9 @@ class ModelBasedEstimator:
 
     def _states(self, block: SampleBlock) -> tuple[FloatArray, FloatArray]:
         """:meth:`estimate_states` with the signals as rows (n_signals, n) in the order of ``self._names``."""
-        if self._rate != block.rate_hz or self._w_int is None or self._b_int is None:
+        if self._rate != block.rate_hz or self._bank is None:
             self._start(block.rate_hz)
-        assert self._w_int is not None and self._b_int is not None
+        assert self._bank is not None
         # Gains are designed at speeds quantised to SPEED_STEP (cached), so a speed that wanders
         # by a few per cent does not redesign the filter every second.
         v = self.SPEED_STEP * max(round(block.speed_mps / self.SPEED_STEP), 1)
@@ -904,7 +904,7 @@ class ModelBasedEstimator:
             self._noise_gain = {}
         # the four channels as rows of one array: the filters and the noise monitor read them
         self._inputs = np.array([block.channels[c] for c in CHANNELS], dtype=np.float64)
-        x, rows = _chain_rows(self._w_int, self._b_int, self._filter, self._x, self._w_prev, self._inputs)
+        x, rows = _chain_rows(self._bank, self._input_cols, self._filter, self._x, self._w_prev, self._inputs)
         self._x = x[-1].copy()
         self._w_prev = rows[self._input_cols, -1]
         return x, rows

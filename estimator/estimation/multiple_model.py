@@ -284,6 +284,10 @@ def _bank_kernel(z: np.ndarray, u: np.ndarray, phi: np.ndarray, gamma: np.ndarra
             steps[k, h] = d
 
 
+#: Hypotheses per group of :func:`_bank_quad_kernel`'s inner loop (a compile-time trip count).
+_LANES = 16
+
+
 @numba.njit(cache=True)
 def _bank_quad_kernel(y_w: np.ndarray, v_w: np.ndarray, psi_w: np.ndarray, y_bp: np.ndarray, v_bp: np.ndarray,
                       phi: np.ndarray, gamma: np.ndarray, gain: np.ndarray, s_inv: np.ndarray, x: np.ndarray,
@@ -297,56 +301,66 @@ def _bank_quad_kernel(y_w: np.ndarray, v_w: np.ndarray, psi_w: np.ndarray, y_bp:
     identical, tested).  The hypotheses are independent, so each sample updates all of them in
     one loop over hypotheses (coefficients ``c[j, h]`` and states copied in once per block): the
     CPU overlaps their chains of dependent additions, where one hypothesis over the whole block
-    after another left it waiting on a single chain (1.5× faster on 12 hypotheses).
+    after another left it waiting on a single chain (1.5× faster on 12 hypotheses).  That loop
+    has :data:`_LANES` iterations, a count known when compiling, so the compiler turns it into
+    vector instructions, one lane per hypothesis (it did not for a run-time count of 12: 3× faster).
+    The hypotheses go through the block in groups of that many, the last padded with zero
+    coefficients (its spare lanes are not copied out).
     """
     n = y_w.shape[0]
     nh = phi.shape[0]
-    c = np.empty((28, nh))
+    groups = -(-nh // _LANES)
+    c = np.zeros((groups, 28, _LANES))
+    state = np.zeros((groups, 4, _LANES))  # x0, x1, x2, quad per lane
     for h in range(nh):
+        g, lane = divmod(h, _LANES)
         for i in range(3):
             for j in range(3):
-                c[3 * i + j, h] = phi[h, i, j]
-                c[9 + 3 * i + j, h] = gamma[h, i, j]
-            c[18 + 2 * i, h] = gain[h, i, 0]
-            c[19 + 2 * i, h] = gain[h, i, 1]
-        c[24, h], c[25, h], c[26, h], c[27, h] = s_inv[h, 0, 0], s_inv[h, 0, 1], s_inv[h, 1, 0], s_inv[h, 1, 1]
-    s0, s1, s2, sq = np.empty(nh), np.empty(nh), np.empty(nh), np.empty(nh)
+                c[g, 3 * i + j, lane] = phi[h, i, j]
+                c[g, 9 + 3 * i + j, lane] = gamma[h, i, j]
+            c[g, 18 + 2 * i, lane] = gain[h, i, 0]
+            c[g, 19 + 2 * i, lane] = gain[h, i, 1]
+        c[g, 24, lane], c[g, 25, lane] = s_inv[h, 0, 0], s_inv[h, 0, 1]
+        c[g, 26, lane], c[g, 27, lane] = s_inv[h, 1, 0], s_inv[h, 1, 1]
+        state[g, 0, lane], state[g, 1, lane], state[g, 2, lane], state[g, 3, lane] = x[h, 0], x[h, 1], x[h, 2], quad[h]
+    for g in range(groups):
+        cg = c[g]
+        s0, s1, s2, sq = state[g, 0], state[g, 1], state[g, 2], state[g, 3]
+        for k in range(n):
+            u0, u1, u2 = psi_w[k], y_bp[k], v_bp[k]
+            w0, w1 = y_w[k], v_w[k]
+            for h in range(_LANES):
+                x0, x1, x2 = s0[h], s1[h], s2[h]
+                a0 = 0.0
+                a0 += cg[0, h] * x0
+                a0 += cg[1, h] * x1
+                a0 += cg[2, h] * x2
+                a0 += cg[9, h] * u0
+                a0 += cg[10, h] * u1
+                a0 += cg[11, h] * u2
+                a1 = 0.0
+                a1 += cg[3, h] * x0
+                a1 += cg[4, h] * x1
+                a1 += cg[5, h] * x2
+                a1 += cg[12, h] * u0
+                a1 += cg[13, h] * u1
+                a1 += cg[14, h] * u2
+                a2 = 0.0
+                a2 += cg[6, h] * x0
+                a2 += cg[7, h] * x1
+                a2 += cg[8, h] * x2
+                a2 += cg[15, h] * u0
+                a2 += cg[16, h] * u1
+                a2 += cg[17, h] * u2
+                n0 = w0 - a0
+                n1 = w1 - a1
+                s0[h] = a0 + cg[18, h] * n0 + cg[19, h] * n1
+                s1[h] = a1 + cg[20, h] * n0 + cg[21, h] * n1
+                s2[h] = a2 + cg[22, h] * n0 + cg[23, h] * n1
+                sq[h] += n0 * (cg[24, h] * n0 + cg[25, h] * n1) + n1 * (cg[26, h] * n0 + cg[27, h] * n1)
     for h in range(nh):
-        s0[h], s1[h], s2[h], sq[h] = x[h, 0], x[h, 1], x[h, 2], quad[h]
-    for k in range(n):
-        u0, u1, u2 = psi_w[k], y_bp[k], v_bp[k]
-        w0, w1 = y_w[k], v_w[k]
-        for h in range(nh):
-            x0, x1, x2 = s0[h], s1[h], s2[h]
-            a0 = 0.0
-            a0 += c[0, h] * x0
-            a0 += c[1, h] * x1
-            a0 += c[2, h] * x2
-            a0 += c[9, h] * u0
-            a0 += c[10, h] * u1
-            a0 += c[11, h] * u2
-            a1 = 0.0
-            a1 += c[3, h] * x0
-            a1 += c[4, h] * x1
-            a1 += c[5, h] * x2
-            a1 += c[12, h] * u0
-            a1 += c[13, h] * u1
-            a1 += c[14, h] * u2
-            a2 = 0.0
-            a2 += c[6, h] * x0
-            a2 += c[7, h] * x1
-            a2 += c[8, h] * x2
-            a2 += c[15, h] * u0
-            a2 += c[16, h] * u1
-            a2 += c[17, h] * u2
-            n0 = w0 - a0
-            n1 = w1 - a1
-            s0[h] = a0 + c[18, h] * n0 + c[19, h] * n1
-            s1[h] = a1 + c[20, h] * n0 + c[21, h] * n1
-            s2[h] = a2 + c[22, h] * n0 + c[23, h] * n1
-            sq[h] += n0 * (c[24, h] * n0 + c[25, h] * n1) + n1 * (c[26, h] * n0 + c[27, h] * n1)
-    for h in range(nh):
-        x[h, 0], x[h, 1], x[h, 2], quad[h] = s0[h], s1[h], s2[h], sq[h]
+        g, lane = divmod(h, _LANES)
+        x[h, 0], x[h, 1], x[h, 2], quad[h] = state[g, 0, lane], state[g, 1, lane], state[g, 2, lane], state[g, 3, lane]
 
 
 def run_bank(bank: FilterBank, z: FloatArray, u: FloatArray, x: FloatArray) -> tuple[FloatArray, FloatArray]:

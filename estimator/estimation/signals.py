@@ -347,8 +347,7 @@ def _delayed_tail(data: FloatArray, delay_samples: float, start: int) -> FloatAr
     m = n - start
     first = start - base  # i[0]; i runs first .. first + m - 1
     if first >= 1 and first + m + 1 <= n - 1:  # the streaming case: every sample has its 4 points
-        a = first - 1
-        return w[0] * data[a:a + m] + w[1] * data[a + 1:a + 1 + m] + w[2] * data[a + 2:a + 2 + m] + w[3] * data[a + 3:a + 3 + m]
+        return _lagrange4_run(data, first - 1, m, w[0], w[1], w[2], w[3])
     i = np.arange(start, n) - base
     cubic = (i >= 1) & (i + 2 <= n - 1)
     ic = i[cubic]
@@ -356,6 +355,17 @@ def _delayed_tail(data: FloatArray, delay_samples: float, start: int) -> FloatAr
     linear = ~cubic & (i >= 0) & (i + 1 <= n - 1)
     il = i[linear]
     out[linear] = (1.0 - frac) * data[il] + frac * data[il + 1]
+    return out
+
+
+@numba.njit(cache=True, fastmath=False)
+def _lagrange4_run(data, start, m, w0, w1, w2, w3):  # pragma: no cover - compiled
+    """``w0 * data[start:start + m] + w1 * data[start + 1:…] + w2 * … + w3 * …`` (the 4-point stencil
+    over ``m`` consecutive outputs), each sample's products added left to right as numpy does."""
+    out = np.empty(m)
+    for i in range(m):
+        j = start + i
+        out[i] = w0 * data[j] + w1 * data[j + 1] + w2 * data[j + 2] + w3 * data[j + 3]
     return out
 
 

@@ -131,10 +131,10 @@ class WheelsetYawCorrelationEstimator(WindowedEstimator):
                 self._filters[pair] = StreamingFilter(sos, n_channels=2)
                 self._cov[pair] = MovingCovariance(self.window_s)
                 self._power[pair] = MovingMeanSquare(self.window_s)
-            a, b = self._filters[pair](np.array([block.channels[pair[0]], block.channels[pair[1]]]))
+            both = self._filters[pair](np.array([block.channels[pair[0]], block.channels[pair[1]]]))
             if in_window:
-                self._cov[pair].push(a, b)
-                self._power[pair].push(np.concatenate([a, b]))  # mean power of the two channels
+                self._cov[pair].push(both[0], both[1])
+                self._power[pair].push(both.reshape(-1))  # mean power of the two channels (rows end to end)
 
     def _signal_rms(self, pair: tuple[str, str]) -> float:
         return self._power[pair].rms

@@ -202,7 +202,8 @@ def test_the_window_kernel_gives_the_full_kernels_states_and_sums_bit_for_bit() 
 
     rng = np.random.default_rng(8)
     for vehicle_class, speed, hypotheses in (("mbv1", 25.0, SLOPE_FACTORS), ("mk3-bt10", 55.5, SLOPE_FACTORS),
-                                             ("mbv1", 40.0, SLOPE_FACTORS[::3])):
+                                             ("mbv1", 40.0, SLOPE_FACTORS[::3]),
+                                             ("mbv1", 30.0, np.geomspace(0.005, 1.0, 37))):  # three groups of lanes
         bank = build_bank(get_vehicle(vehicle_class), speed, 200.0, hypotheses)
         x_full = rng.normal(size=(bank.phi.shape[0], 3)) * 1e-4
         x_window = x_full.copy()
