@@ -21,7 +21,7 @@ from backend.cli.errors import CliError
 from backend.codec import FRAMES_ALL_KEYEXPR
 from backend.core.config import Settings
 from backend.fleet.publisher import FleetPublisher, make_fleet
-from backend.ingest.runtime import IngestSetupError, build_ingest
+from backend.ingest.runtime import IngestSetupError, build_ingest, collect_garbage_less_often
 from backend.ingest.service import IngestService
 from backend.ingest.sharding import default_worker_id, shard_transport
 from backend.ingest.worker_status import WorkerStatus
@@ -121,6 +121,7 @@ def run_serve(args: argparse.Namespace, settings: Settings) -> int:
                 sharded = shard_transport(transport, session_factory(engine), production_specs(), group=group,
                                           worker_id=f"{group}-0")
             service = build_ingest(settings, engine, sharded or transport, FRAMES_ALL_KEYEXPR, latency_log=args.latency_log)
+            collect_garbage_less_often()  # this process runs the estimators of every vehicle
         except IngestSetupError as exc:
             transport.close()
             raise CliError(str(exc)) from None
@@ -246,6 +247,7 @@ def run_ingest(args: argparse.Namespace, settings: Settings) -> int:
             service = build_ingest(settings, engine, sharded or transport, args.key_expr, latency_log=args.latency_log)
         except IngestSetupError as exc:
             raise CliError(str(exc)) from None
+        collect_garbage_less_often()
         if sharded is not None:
             service.metrics.extra_sources.append(sharded.prometheus)  # adhesion_shard_* beside the ingest metrics
             sharded.start()

@@ -10,6 +10,7 @@ test can tell exactly how many estimates were stored within 2 s.
 from __future__ import annotations
 
 import bisect
+import gc
 import threading
 from collections import Counter, deque
 from collections.abc import Callable, Iterable
@@ -153,4 +154,17 @@ class IngestMetrics:
         lines += [f"adhesion_receive_to_store_hist_seconds_sum {total:.6f}", f"adhesion_receive_to_store_hist_seconds_count {count}",
                   "# HELP adhesion_receive_to_store_max_seconds Largest sample since start.",
                   "# TYPE adhesion_receive_to_store_max_seconds gauge", f"adhesion_receive_to_store_max_seconds {top:.6f}"]
+        lines += garbage_collector_lines()
         return "\n".join(lines) + "\n" + "".join(source() for source in self.extra_sources)
+
+
+def garbage_collector_lines() -> list[str]:
+    """The cyclic collector's thresholds and collections per generation (a full collection pauses
+    every thread of the process; backend/ingest/runtime.py: collect_garbage_less_often)."""
+    lines = ["# HELP adhesion_gc_threshold Allocations before the garbage collector runs on a generation (gc.get_threshold).",
+             "# TYPE adhesion_gc_threshold gauge"]
+    lines += [f'adhesion_gc_threshold{{generation="{g}"}} {t}' for g, t in enumerate(gc.get_threshold())]
+    lines += ["# HELP adhesion_gc_collections_total Collections of each generation since the process started (gc.get_stats).",
+              "# TYPE adhesion_gc_collections_total counter"]
+    lines += [f'adhesion_gc_collections_total{{generation="{g}"}} {stats["collections"]}' for g, stats in enumerate(gc.get_stats())]
+    return lines

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ctypes
+import gc
 import logging
 import os
 import time
@@ -27,6 +28,8 @@ from estimator.estimation.vehicle import VehicleEstimators
 from estimator.vehicles import VEHICLE_CLASSES
 
 NO_FRAMES_AFTER_S = 300.0
+#: Allocations (less deallocations) of tracked objects before a young collection; Python's default is 700.
+YOUNG_COLLECTION_AFTER = 50_000
 _SET_THREADS = ("openblas_set_num_threads", "scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads",
                 "openblas_set_num_threads64_")
 
@@ -59,6 +62,24 @@ def single_threaded_blas() -> int:
             done += 1
     log.debug("OpenBLAS single-threaded in %d libraries", done)
     return done
+
+
+def collect_garbage_less_often(young: int = YOUNG_COLLECTION_AFTER) -> tuple[int, int, int]:
+    """Let ``young`` objects accumulate before the cyclic collector runs; returns the old thresholds.
+
+    A batch builds thousands of short-lived objects (frames, indications, rows) that are still
+    referenced when Python's default 700-object threshold fires, so they are moved to the older
+    generations, and those fill fast enough to set off a full collection of the whole heap (the
+    estimators of every vehicle: ~500 000 objects at 400 vehicles) every 8 s, each 0.1-0.3 s
+    with the GIL held. Collected every 50 000 objects instead, most of a batch is gone by then:
+    over 90 s of 400 vehicles the collector's CPU fell from 5.4 s to 0.7 s (docs/load_test.md).
+    The older generations keep Python's thresholds; memory held by uncollected cycles stays
+    bounded by ``young`` objects. Process-wide, so it is for the commands that run the
+    estimators (``serve``, ``ingest``, ``replay``) to call, not for library code.
+    """
+    previous = gc.get_threshold()
+    gc.set_threshold(young, previous[1], previous[2])
+    return previous
 
 
 class IngestSetupError(RuntimeError):

@@ -285,7 +285,7 @@ def _rule(rule_id: str, flows: list[str], messages: list[str], key_exprs: list[s
 
 
 def router_config(fleet: str, vehicles: Sequence[str], workers: Sequence[str], listen: Sequence[str]) -> dict[str, Any]:
-    """A router: TLS only, credentials from ``credentials.txt``, the fleet's access control."""
+    """A router: TLS only, credentials from ``credentials.txt``, the fleet's access control, no shared memory."""
     return {
         "mode": "router",
         "listen": {"endpoints": list(listen)},
@@ -296,6 +296,7 @@ def router_config(fleet: str, vehicles: Sequence[str], workers: Sequence[str], l
                 "tls": {"listen_certificate": f"{TLS_DIR}/server.pem", "listen_private_key": f"{TLS_DIR}/server.key"},
             },
             "auth": {"usrpwd": {"dictionary_file": CREDENTIALS_FILE}},
+            "shared_memory": {"enabled": False},  # it can lose messages unseen (zenoh_transport.zenoh_config)
         },
         "access_control": access_control(fleet, vehicles, workers),
     }
@@ -310,6 +311,7 @@ def client_config(username: str, password: str, connect: Sequence[str]) -> dict[
         "transport": {
             "link": {"tls": {"root_ca_certificate": "ca.pem", "verify_name_on_connect": True}},
             "auth": {"usrpwd": {"user": username, "password": password}},
+            "shared_memory": {"enabled": False},
         },
     }
 

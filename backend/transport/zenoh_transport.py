@@ -21,13 +21,19 @@ class TransportError(RuntimeError):
 def zenoh_config(
     mode: Mode, *, listen: Sequence[str] = (), connect: Sequence[str] = (), base: zenoh.Config | None = None
 ) -> zenoh.Config:
-    """A session config with explicit endpoints and multicast scouting off.
+    """A session config with explicit endpoints, multicast scouting off and shared memory off.
 
     Scouting is off so that a process only ever talks to the endpoints it was given: tests on
     loopback cannot find each other by accident, and a vehicle never joins a stray router.
-    ``base`` (an operator's file, backend/transport/zenoh_config.py: TLS, credentials, access
-    control) is updated in place: the mode is the command's, and endpoints given here replace
-    the file's, which are kept when none are given.
+    Shared memory is off because Zenoh (1.x) can drop a message it carried that way without a
+    trace: when the receiving process is descheduled for more than the watchdog's ~100 ms, the
+    chunk is invalidated before it is read, and the sample never reaches the subscriber, even
+    with reliable, blocking congestion control (eclipse-zenoh/zenoh#2628; a five-minute load
+    test here lost 5 frames so, docs/load_test.md). Only sessions on one host would use it, and
+    frames of ~12 KiB gain nothing from it over loopback TCP. ``base`` (an operator's file,
+    backend/transport/zenoh_config.py: TLS, credentials, access control) is updated in place:
+    the mode is the command's, and endpoints given here replace the file's, which are kept when
+    none are given; shared memory is off whatever the file says.
     """
     config = base if base is not None else zenoh.Config()
     config.insert_json5("mode", json.dumps(mode))
@@ -36,6 +42,7 @@ def zenoh_config(
     if base is None or connect:
         config.insert_json5("connect/endpoints", json.dumps(list(connect)))
     config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("transport/shared_memory/enabled", "false")
     return config
 
 

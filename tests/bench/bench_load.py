@@ -141,6 +141,8 @@ def parse_metrics(text: str) -> tuple[dict[str, float], dict[str, int], dict[str
         elif name.startswith("adhesion_stage_seconds{"):
             labels = dict(part.split("=") for part in name[name.index("{") + 1 : -1].split(","))
             stages.setdefault(f'{labels["stage"].strip(chr(34))} p{float(labels["quantile"].strip(chr(34))) * 100:g}', float(value))
+        elif name == 'adhesion_gc_collections_total{generation="2"}':  # full collections: each pauses the process
+            counters["gc_full_collections"] = counters.get("gc_full_collections", 0.0) + float(value)
         elif name in ("adhesion_frames_received_total", "adhesion_ingest_queue_depth", "adhesion_estimates_stored_total"):
             key = name.removeprefix("adhesion_")
             counters[key] = counters.get(key, 0.0) + float(value)
@@ -471,6 +473,7 @@ def report(o: Outcome) -> None:
         ("fleet share of the CPU used while publishing", f"{100 * o.fleet_publish_cpu_s / max(o.fleet_publish_cpu_s + o.publish_cpu_s.get('serve', 0), 1e-9):.0f} %"),
         ("CPU whole runs serve / fleet (s, start-up included)", f"{o.cpu_s.get('serve', 0):.1f} / {o.cpu_s.get('fleet', 0):.1f}"),
         ("CPUs allowed serve / fleet", f"{o.affinity.get('serve', '?')} / {o.affinity.get('fleet', '?')}"),
+        ("full garbage collections in the ingest workers (whole runs)", int(c.get("gc_full_collections", 0))),
         *((f"stage {name} (s)", f"{value:.4f}") for name, value in sorted(o.stages.items())),
     ]
     width = max(len(name) for name, _ in rows)

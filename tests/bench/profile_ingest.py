@@ -39,7 +39,7 @@ sys.path.insert(0, str(ROOT))
 from backend.codec import FRAMES_ALL_KEYEXPR, Frame, decode_frame  # noqa: E402
 from backend.core.config import Settings  # noqa: E402
 from backend.fleet.prerecorded import channel_list, prerecord, replay_fleet  # noqa: E402
-from backend.ingest.runtime import build_ingest  # noqa: E402
+from backend.ingest.runtime import build_ingest, collect_garbage_less_often  # noqa: E402
 from backend.network.files import read_network_file  # noqa: E402
 from backend.pipeline import vehicle_stream  # noqa: E402
 from backend.storage.db import make_engine  # noqa: E402
@@ -107,6 +107,7 @@ def run(args: argparse.Namespace) -> int:
         settings = Settings(database_url=url)
         engine = make_engine(url)
         service = build_ingest(settings, engine, MemoryTransport(), FRAMES_ALL_KEYEXPR)  # the production sink
+        collect_garbage_less_often()  # as serve and ingest do
         sink = service.sink
         profiled_s = args.seconds // 2 if args.profile else 0  # after the timed seconds: cProfile slows what it watches
         seconds = _seconds_of_payloads(args.vehicles, args.warmup + args.seconds + profiled_s, settings, args.channels)

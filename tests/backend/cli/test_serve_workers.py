@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 from sqlalchemy import create_engine, func, select, text
 
+from backend.ingest.runtime import YOUNG_COLLECTION_AFTER
 from backend.storage.models import FrameLedgerEntry, Vehicle
 
 from ..ports import free_port
@@ -63,6 +64,8 @@ def test_two_ingest_workers_share_the_fleet_and_store_every_frame_once(tmp_path:
         counted = {w: sum(float(line.rsplit(" ", 1)[1]) for line in metrics.splitlines()
                           if line.startswith(f'adhesion_frames_total{{worker="{group}-{w}",outcome="accepted"}}')) for w in ("0", "1")}
         assert counted["0"] > 0 and counted["1"] > 0 and counted["0"] + counted["1"] == published
+        for worker in ("0", "1"):  # serve and the `adhesion ingest` child both collect garbage less often
+            assert f'adhesion_gc_threshold{{worker="{group}-{worker}",generation="0"}} {YOUNG_COLLECTION_AFTER}' in metrics
     finally:
         server.terminate()
         server.wait(timeout=90)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import signal
@@ -90,7 +91,10 @@ def test_checked_in_router_config_is_the_generators_output(openssl: None, tmp_pa
     out = tmp_path / "zenoh"
     _generate(out, *DEPLOY_ARGS)
     assert (DEPLOY / "router.json5").read_text() == (out / "router.json5").read_text()
-    load_config(DEPLOY / "router.json5")  # Zenoh accepts every key
+    config = load_config(DEPLOY / "router.json5")  # Zenoh accepts every key
+    assert json.loads(config.get_json("transport/shared_memory/enabled")) is False  # zenohd too (zenoh_transport.zenoh_config)
+    for client in (out / "clients").glob("*.json5"):
+        assert json.loads(load_config(client).get_json("transport/shared_memory/enabled")) is False, client.name
 
 
 def test_bad_config_file_is_one_line(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:

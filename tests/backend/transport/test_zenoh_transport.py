@@ -1,10 +1,13 @@
 """The same contract over real Zenoh sessions on loopback: a router and a client."""
 
+import json
 from collections.abc import Iterator
 
 import pytest
+import zenoh
 
-from backend.transport.zenoh_transport import TransportError, ZenohTransport
+from backend.transport.zenoh_config import load_config
+from backend.transport.zenoh_transport import TransportError, ZenohTransport, zenoh_config
 
 from .contract import check_liveliness, check_publish_subscribe
 from ..ports import free_port
@@ -39,3 +42,15 @@ def test_port_in_use_is_a_clear_error() -> None:
             ZenohTransport("router", listen=[endpoint])
     finally:
         first.close()
+
+
+def test_sessions_never_use_shared_memory(tmp_path) -> None:
+    """Zenoh's shared-memory transport can drop a sample unseen; every session turns it off,
+    even when an operator's file turns it on."""
+    assert json.loads(zenoh.Config().get_json("transport/shared_memory/enabled")) is True  # Zenoh's own default
+    file = tmp_path / "operator.json5"
+    file.write_text('{"transport": {"shared_memory": {"enabled": true}}}')
+    for base in (None, load_config(file)):
+        for mode in ("router", "peer", "client"):
+            config = zenoh_config(mode, listen=["tcp/127.0.0.1:0"] if mode == "router" else [], base=base)
+            assert json.loads(config.get_json("transport/shared_memory/enabled")) is False, (mode, base)
