@@ -42,6 +42,8 @@ NS = 1_000_000_000
 #: rate on all four wheelsets and both bogies. The cached runs carry 14 (also ``c.ay``, ``c.wz``,
 #: ``w2.ay``, ``w3.ay``).
 INDICATOR_CHANNELS = ("w1.ay", "w4.ay", "b1.ay", "b2.ay", "w1.wz", "w2.wz", "w3.wz", "w4.wz", "b1.wz", "b2.wz")
+#: How reports name the default, every channel of the cached runs.
+ALL_CHANNELS_LABEL = "all 14"
 
 
 def channel_list(text: str | None) -> tuple[str, ...] | None:

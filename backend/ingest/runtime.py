@@ -70,12 +70,12 @@ def collect_garbage_less_often(young: int = YOUNG_COLLECTION_AFTER) -> tuple[int
     A batch builds thousands of short-lived objects (frames, indications, rows) that are still
     referenced when Python's default 700-object threshold fires, so they are moved to the older
     generations, and those fill fast enough to set off a full collection of the whole heap (the
-    estimators of every vehicle: ~500 000 objects at 400 vehicles) every 8 s, each 0.1-0.3 s
-    with the GIL held. Collected every 50 000 objects instead, most of a batch is gone by then:
-    over 90 s of 400 vehicles the collector's CPU fell from 5.4 s to 0.7 s (docs/load_test.md).
-    The older generations keep Python's thresholds; memory held by uncollected cycles stays
-    bounded by ``young`` objects. Process-wide, so it is for the commands that run the
-    estimators (``serve``, ``ingest``, ``replay``) to call, not for library code.
+    estimators' state of every vehicle: 230 000-470 000 objects at 400 vehicles) every 8 s, each
+    0.1-0.3 s with the GIL held. Collected every 50 000 objects instead, most of a batch is gone
+    by then: over 90 s of 400 vehicles the collector's CPU fell from 5.4 s to 0.7 s
+    (docs/load_test.md). The older generations keep Python's thresholds, and cycles are still
+    collected, only later. Process-wide, so it is for the commands that run the live ingest
+    (``serve``, ``ingest``) to call, not for library code.
     """
     previous = gc.get_threshold()
     gc.set_threshold(young, previous[1], previous[2])

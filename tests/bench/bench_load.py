@@ -19,7 +19,8 @@ publishing it waits for the ingest queue to drain, then accounts for every frame
 * CPU of each process while the fleet published (from /proc), as cores, and the serve process's
   busiest thread (the ingest worker: one thread, so 1.0 means it is saturated); the fleet's own
   CPU per published frame (its ``--publish-log``), to show the generator is not the bottleneck;
-* the machine's load average at the start and the end (other work on a shared machine).
+* the machine's load average at the start and the end (other work on a shared machine), and its
+  speed before and after (a bare Python loop on serve's core: the speed drifts over minutes).
 
 With ``--ingest-workers N`` serve runs N ingest workers in one shard group (its own and N-1
 ``adhesion ingest`` children, ``serve --ingest-workers``). Serve's ``/metrics`` then counts its
@@ -60,7 +61,7 @@ from sqlalchemy import text
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from backend.fleet.prerecorded import prerecord  # noqa: E402
+from backend.fleet.prerecorded import ALL_CHANNELS_LABEL, prerecord  # noqa: E402
 from backend.network.files import read_network_file  # noqa: E402
 from backend.storage.db import make_engine  # noqa: E402
 from tests.bench.databases import private_postgres  # noqa: E402
@@ -83,7 +84,7 @@ def adhesion(*args: str) -> list[str]:
 class Outcome:
     vehicles: int
     duration_s: float
-    channels: str = "all 14"  # what the fleet sends (its --channels)
+    channels: str = ALL_CHANNELS_LABEL  # what the fleet sends (its --channels)
     published: int = 0
     counters: dict[str, float] = field(default_factory=dict)
     rejected: dict[str, int] = field(default_factory=dict)
@@ -101,6 +102,8 @@ class Outcome:
     fleet_publish_cpu_s: float = 0.0  # the fleet's own count, from its log's creation to its save
     load_before: tuple[float, float, float] = (0.0, 0.0, 0.0)
     load_after: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    speed_before: float = float("nan")  # machine_speed() before serve starts and after it stopped
+    speed_after: float = float("nan")
     affinity: dict[str, str] = field(default_factory=dict)
     ingest_workers: int = 1
     database: str = "sqlite"
@@ -290,6 +293,21 @@ def run_once(vehicles: int, duration_s: float, *, keep: Path | None, drain_timeo
     return outcome
 
 
+#: A fixed pure-Python workload, timed by :func:`machine_speed`.
+_SPEED_LOOP = "import time\nt=time.perf_counter(); n=0\nwhile time.perf_counter()-t<{s}:\n    for _ in range(10000): pass\n    n+=1\nprint(n/{s}/100)"
+
+
+def machine_speed(cpu: int | None, seconds: float = 2.0) -> float:
+    """Millions of iterations per second of a bare Python loop on one core (in a child, pinned like serve).
+
+    The shared machine's speed drifts by tens of per cent over minutes, enough to move a live
+    run's result; printed before and after each run so that runs can be compared.
+    """
+    done = subprocess.run([sys.executable, "-c", _SPEED_LOOP.format(s=seconds)], capture_output=True, text=True, check=True,
+                          preexec_fn=_pinned(cpu))
+    return float(done.stdout)
+
+
 def _pinned(cpu: int | None):  # type: ignore[no-untyped-def]
     """A ``preexec_fn`` that confines the child (and what it starts) to one CPU; None: not pinned."""
     return None if cpu is None else (lambda: os.sched_setaffinity(0, {cpu}))
@@ -297,7 +315,7 @@ def _pinned(cpu: int | None):  # type: ignore[no-untyped-def]
 
 def _run_once(vehicles: int, duration_s: float, *, keep: Path | None, drain_timeout_s: float, warmup_s: float,
               ingest_workers: int, database_url: str | None, pin: bool = False, channels: str | None = None) -> Outcome:
-    outcome = Outcome(vehicles, duration_s, warmup_s=warmup_s, ingest_workers=ingest_workers, channels=channels or "all 14")
+    outcome = Outcome(vehicles, duration_s, warmup_s=warmup_s, ingest_workers=ingest_workers, channels=channels or ALL_CHANNELS_LABEL)
     with tempfile.TemporaryDirectory(prefix="bench-load-") as tmp:
         workdir = keep or Path(tmp)
         workdir.mkdir(parents=True, exist_ok=True)
@@ -307,6 +325,7 @@ def _run_once(vehicles: int, duration_s: float, *, keep: Path | None, drain_time
         env = {**os.environ, "ADHESION_DATABASE_URL": url, "ADHESION_ZENOH_LISTEN": endpoint,
                "PYTHONPATH": str(ROOT)}
         prepare(workdir, env)
+        outcome.speed_before = machine_speed(0 if pin else None)
         latency_log, publish_log = workdir / "latency.tsv", workdir / "published.npz"
         with open(workdir / "serve.log", "wb") as serve_out, open(workdir / "fleet.log", "wb") as fleet_out:
             serve = subprocess.Popen(adhesion("serve", "--port", str(http_port), "--latency-log", str(latency_log),
@@ -354,6 +373,7 @@ def _run_once(vehicles: int, duration_s: float, *, keep: Path | None, drain_time
                 outcome.estimates_rows = db.scalar(text("SELECT count(*) FROM estimates"))
         finally:
             engine.dispose()
+        outcome.speed_after = machine_speed(0 if pin else None)
     return outcome
 
 
@@ -445,6 +465,7 @@ def report(o: Outcome) -> None:
         ("ingest workers (serve's own + children), database", f"{o.ingest_workers}, {o.database}"),
         ("load average before / after (1, 5, 15 min)", " / ".join(" ".join(f"{x:.2f}" for x in load) for load in (o.load_before, o.load_after))
          + f"  ({os.cpu_count()} cores)"),
+        ("machine speed before / after (M loop iterations/s, one core)", f"{o.speed_before:.1f} / {o.speed_after:.1f}"),
         ("frames published", o.published),
         ("  received (zenoh callback)", int(c.get("frames_received_total", 0))),
         ("  accepted (stored)", int(c.get("accepted", 0))),

@@ -38,7 +38,7 @@ sys.path.insert(0, str(ROOT))
 
 from backend.codec import FRAMES_ALL_KEYEXPR, Frame, decode_frame  # noqa: E402
 from backend.core.config import Settings  # noqa: E402
-from backend.fleet.prerecorded import channel_list, prerecord, replay_fleet  # noqa: E402
+from backend.fleet.prerecorded import ALL_CHANNELS_LABEL, channel_list, prerecord, replay_fleet  # noqa: E402
 from backend.ingest.runtime import build_ingest, collect_garbage_less_often  # noqa: E402
 from backend.network.files import read_network_file  # noqa: E402
 from backend.pipeline import vehicle_stream  # noqa: E402
@@ -142,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
             profile.disable()
         finally:
             engine.dispose()
-    print(f"{args.vehicles} vehicles, {args.channels or 'all 14'} channels, {args.warmup} s warm-up + {args.seconds} s, batches of {batch} frames, {args.database}; "
+    print(f"{args.vehicles} vehicles, {args.channels or ALL_CHANNELS_LABEL} channels, {args.warmup} s warm-up + {args.seconds} s, batches of {batch} frames, {args.database}; "
           f"load average {os.getloadavg()[0]:.2f} ({os.cpu_count()} cores)")
     for phase, (decode_s, sink_s, push_s, count, wall_s) in totals.items():
         if not count or phase == "profiled":
