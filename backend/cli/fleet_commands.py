@@ -19,7 +19,8 @@ from backend.transport.zenoh_transport import TransportError
 def register(commands: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     fleet = commands.add_parser("fleet", help="run N simulated vehicles that publish frames over Zenoh")
     fleet.add_argument("--vehicles", type=int, required=True, metavar="N")
-    fleet.add_argument("--duration", type=float, default=None, metavar="S", help="seconds to run (default: until stopped)")
+    fleet.add_argument("--duration", type=float, default=None, metavar="S",
+                       help="seconds of publishing, counted once the first frames are simulated (default: until stopped)")
     fleet.add_argument("--connect", default=None, metavar="ENDPOINT", help="Zenoh router (default: ADHESION_ZENOH_CONNECT or tcp/127.0.0.1:7447)")
     fleet.add_argument("--network", default=None, metavar="FILE", help="lines to run on (default: the shipped demo network)")
     fleet.add_argument("--fleet", default="demo", help="fleet code in the key expressions")

@@ -17,6 +17,8 @@ from backend.fleet.vehicles import SimulatedVehicle
 from backend.network.model import TrackLine
 from backend.transport.base import Transport
 
+AHEAD_NS = 5_000_000_000  # a simulated vehicle's frames are simulated this far ahead of now
+
 MIN_LINE_M = 8_000.0
 TICK_S = 0.05  # how often due frames are sent: a frame waits at most this long after its second
 
@@ -96,15 +98,26 @@ class FleetPublisher:
         self._stop = threading.Event()
 
     def run(self, duration_s: float | None) -> int:
+        """Publish until stopped or for ``duration_s`` seconds of publishing; returns the frames put.
+
+        The simulated vehicles' first chunks are simulated before the duration starts to count:
+        on a busy machine that start-up can take longer than a short run, which would otherwise
+        end before its first frame. Their frames start when the simulation started, so the
+        seconds it took are published at once, then every second as it completes.
+        """
         for vehicle in self.vehicles:
             self._tokens.append(self.transport.declare_token(alive_key(vehicle.fleet, vehicle.vehicle_id)))
+        now = self.clock.now_ns()
+        for vehicle in self.vehicles:
+            if isinstance(vehicle, SimulatedVehicle):
+                vehicle.ensure_ahead(now, AHEAD_NS)
         started = time.monotonic()
         try:
             while not self._stop.is_set() and (duration_s is None or time.monotonic() - started < duration_s):
                 now = self.clock.now_ns()
                 for index, vehicle in enumerate(self.vehicles):
                     if isinstance(vehicle, SimulatedVehicle):
-                        vehicle.ensure_ahead(now, 5_000_000_000)
+                        vehicle.ensure_ahead(now, AHEAD_NS)
                         due = [(frame.seq, encode_frame(frame)) for frame in vehicle.due(now)]
                     else:
                         due = vehicle.due(now)
