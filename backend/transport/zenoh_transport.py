@@ -29,8 +29,8 @@ def zenoh_config(
     trace: when the receiving process is descheduled for more than the watchdog's ~100 ms, the
     chunk is invalidated before it is read, and the sample never reaches the subscriber, even
     with reliable, blocking congestion control (eclipse-zenoh/zenoh#2628; a five-minute load
-    test here lost 5 frames so, docs/load_test.md). Only sessions on one host would use it, and
-    frames of ~12 KiB gain nothing from it over loopback TCP. ``base`` (an operator's file,
+    test here lost 5 frames in one instant, which fits it, docs/load_test.md). Only sessions on
+    one host would use it, and frames of ~12 KiB gain nothing from it over loopback TCP. ``base`` (an operator's file,
     backend/transport/zenoh_config.py: TLS, credentials, access control) is updated in place:
     the mode is the command's, and endpoints given here replace the file's, which are kept when
     none are given; shared memory is off whatever the file says.
