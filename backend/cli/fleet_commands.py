@@ -9,7 +9,7 @@ from pathlib import Path
 from backend.cli.errors import CliError
 from backend.core.config import Settings
 from backend.fleet.backfill.command import check_backfill_args, run_backfill
-from backend.fleet.prerecorded import channel_list, prerecord, replay_fleet
+from backend.fleet.prerecorded import ALL_CHANNELS_LABEL, channel_list, prerecord, replay_fleet
 from backend.fleet.publisher import FleetPublisher, PublishLog, make_fleet
 from backend.network.files import read_network_file
 from backend.transport.zenoh_config import ZenohConfigError, open_fleet_transport
@@ -29,7 +29,7 @@ def register(commands: argparse._SubParsersAction) -> None:  # type: ignore[type
                        help="replay a few runs simulated once (cached) instead of simulating every vehicle live (load tests)")
     fleet.add_argument("--channels", default=None, metavar="LIST",
                        help="--prerecorded: send only these channels (comma-separated, or 'indicators': the 10 every "
-                            "indicator needs in either direction; default all 14)")
+                            f"indicator needs in either direction; default {ALL_CHANNELS_LABEL})")
     fleet.add_argument("--publish-log", default=None, metavar="FILE", help="write when each frame was put (.npz, load tests)")
     fleet.add_argument("--config", default=None, metavar="FILE_OR_DIR",
                        help="Zenoh client config, or the clients/ directory of 'adhesion zenoh-config' (one session per vehicle)")

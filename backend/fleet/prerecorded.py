@@ -27,6 +27,7 @@ from backend.codec import frame_key
 from backend.fleet.publisher import make_fleet
 from backend.network.model import TrackLine
 from backend.recording import iter_recording, write_recording
+from estimator.sensors import CHANNELS
 
 CACHE_VERSION = 1
 TEMPLATES = 12  # runs simulated once: 12 lines, both classes, both directions
@@ -42,8 +43,8 @@ NS = 1_000_000_000
 #: rate on all four wheelsets and both bogies. The cached runs carry 14 (also ``c.ay``, ``c.wz``,
 #: ``w2.ay``, ``w3.ay``).
 INDICATOR_CHANNELS = ("w1.ay", "w4.ay", "b1.ay", "b2.ay", "w1.wz", "w2.wz", "w3.wz", "w4.wz", "b1.wz", "b2.wz")
-#: How reports name the default, every channel of the cached runs.
-ALL_CHANNELS_LABEL = "all 14"
+#: How reports and help texts name the default, every channel of the cached runs (the simulator's).
+ALL_CHANNELS_LABEL = f"all {len(CHANNELS)}"
 
 
 def channel_list(text: str | None) -> tuple[str, ...] | None:
@@ -176,7 +177,7 @@ def replay_fleet(paths: Sequence[Path], count: int, *, fleet: str = "demo", seed
                  channels: Sequence[str] | None = None) -> list[ReplayVehicle]:
     """``count`` vehicles spread over the cached runs, each starting at its own second.
 
-    ``channels``: the frames carry only these (e.g. :data:`INDICATOR_CHANNELS`); default all 14.
+    ``channels``: the frames carry only these (e.g. :data:`INDICATOR_CHANNELS`); default all (:data:`ALL_CHANNELS_LABEL`).
     """
     rng = np.random.default_rng(seed)
     runs = [_Run.load(path, rng, channels) for path in paths]

@@ -173,7 +173,7 @@ def main() -> int:
     parser.add_argument("--batch", type=int, default=0, help="frames per batch (default: a quarter of the vehicles, as at 0.25 s)")
     parser.add_argument("--database", choices=("sqlite", "postgresql"), default="sqlite")
     parser.add_argument("--channels", default=None, metavar="LIST",
-                        help="frames with only these channels ('indicators': the load issue's 10; default all 14)")
+                        help=f"frames with only these channels ('indicators': the load issue's 10; default {ALL_CHANNELS_LABEL})")
     parser.add_argument("--profile", type=int, default=25, metavar="K", help="print the top K functions of the steady state (0: no cProfile)")
     args = parser.parse_args()
     if args.vehicles < 1 or args.seconds < 1 or args.warmup < 0:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from backend.codec import Frame, decode_frame
-from backend.fleet.prerecorded import INDICATOR_CHANNELS, channel_list, prerecord, replay_fleet
+from backend.fleet.prerecorded import ALL_CHANNELS_LABEL, INDICATOR_CHANNELS, channel_list, prerecord, replay_fleet
 from backend.network.files import read_network_file
 from estimator.vehicles import VEHICLE_CLASSES
 
@@ -61,6 +61,7 @@ def test_a_fleet_can_send_only_the_indicator_channels(runs: list[Path]) -> None:
         fb = decode_frame(part, key=b.key, vehicle_classes=VEHICLE_CLASSES, now_ns=now + 3 * NS)
         assert isinstance(fa, Frame) and isinstance(fb, Frame)
         assert len(fa.channels) == 14 and sorted(fb.channels) == sorted(INDICATOR_CHANNELS)
+        assert ALL_CHANNELS_LABEL == f"all {len(fa.channels)}"  # what the reports call the default
         # the same samples on the channels kept (same seed: same gain and noise draws)
         for name in fb.channels:
             assert np.array_equal(fb.samples[fb.channels.index(name)], fa.samples[fa.channels.index(name)])
