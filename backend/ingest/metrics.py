@@ -16,6 +16,7 @@ from collections import Counter, deque
 from collections.abc import Callable, Iterable
 
 from backend.codec import RejectReason
+from backend.storage.db import SQLITE_WRITE_LOCK_WAITS, WriteLockWaits
 
 LATENCY_WINDOW = 5000  # recent samples kept for quantiles
 LATENCY_BUCKETS_S = (0.05, 0.1, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 5.0, 10.0, 30.0)
@@ -155,6 +156,7 @@ class IngestMetrics:
                   "# HELP adhesion_receive_to_store_max_seconds Largest sample since start.",
                   "# TYPE adhesion_receive_to_store_max_seconds gauge", f"adhesion_receive_to_store_max_seconds {top:.6f}"]
         lines += garbage_collector_lines()
+        lines += sqlite_write_lock_lines()
         return "\n".join(lines) + "\n" + "".join(source() for source in self.extra_sources)
 
 
@@ -168,3 +170,14 @@ def garbage_collector_lines() -> list[str]:
               "# TYPE adhesion_gc_collections_total counter"]
     lines += [f'adhesion_gc_collections_total{{generation="{g}"}} {stats["collections"]}' for g, stats in enumerate(gc.get_stats())]
     return lines
+
+
+def sqlite_write_lock_lines(waits: WriteLockWaits = SQLITE_WRITE_LOCK_WAITS) -> list[str]:
+    """How often and how long this process's SQLite writers waited for another's write lock
+    (workers sharing one SQLite file take turns at it; backend/storage/db.py: begin_write)."""
+    return ["# HELP adhesion_sqlite_write_lock_waits_total SQLite write transactions that found another connection writing.",
+            "# TYPE adhesion_sqlite_write_lock_waits_total counter",
+            f"adhesion_sqlite_write_lock_waits_total {waits.waits}",
+            "# HELP adhesion_sqlite_write_lock_wait_seconds_total Time those transactions waited for the write lock.",
+            "# TYPE adhesion_sqlite_write_lock_wait_seconds_total counter",
+            f"adhesion_sqlite_write_lock_wait_seconds_total {waits.seconds:.6f}"]

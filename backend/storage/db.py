@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import sqlite3
-from collections.abc import Iterator
+import threading
+import time
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass, field
 
 from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.engine import make_url
@@ -19,6 +23,10 @@ class DatabaseUrlError(ValueError):
 #: The oldest SQLite the write path runs on: its key look-ups read JSON with ``->>`` (3.38,
 #: backend/storage/key_sets.py). Python's own module links whatever the system has.
 MIN_SQLITE_VERSION = (3, 38, 0)
+#: How long an SQLite statement waits for another connection's lock before "database is locked" [s].
+BUSY_TIMEOUT_S = 30.0
+#: How often a writer waiting for SQLite's write lock tries again [s] (:func:`begin_write`).
+WRITE_LOCK_POLL_S = 0.001
 
 
 def normalise_url(url: str) -> str:
@@ -35,6 +43,29 @@ def normalise_url(url: str) -> str:
     return parsed.render_as_string(hide_password=False)
 
 
+@dataclass
+class WriteLockWaits:
+    """How often, and how long, this process's SQLite writers waited for another connection's write lock.
+
+    A worker that waits a large share of its time should move to PostgreSQL, whose writers do
+    not take turns (docs/scale_out.md); ``/metrics`` shows these counts
+    (``adhesion_sqlite_write_lock_*``).
+    """
+
+    waits: int = 0  # transactions whose first try found the lock held
+    seconds: float = 0.0  # time those spent waiting
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False, compare=False)
+
+    def add(self, seconds: float) -> None:
+        with self._lock:
+            self.waits += 1
+            self.seconds += seconds
+
+
+#: Every SQLite write transaction of this process that had to wait (:func:`begin_write`).
+SQLITE_WRITE_LOCK_WAITS = WriteLockWaits()
+
+
 def make_engine(url: str) -> Engine:
     """An engine with the settings this service relies on.
 
@@ -46,7 +77,7 @@ def make_engine(url: str) -> Engine:
         if sqlite3.sqlite_version_info < MIN_SQLITE_VERSION:
             raise DatabaseUrlError(f"SQLite {sqlite3.sqlite_version} is too old: this service needs "
                                    f"{'.'.join(map(str, MIN_SQLITE_VERSION))} or newer (or use PostgreSQL)")
-        engine = create_engine(url, connect_args={"timeout": 30})
+        engine = create_engine(url, connect_args={"timeout": BUSY_TIMEOUT_S})
         event.listen(engine, "connect", _sqlite_pragmas)
         return engine
     return create_engine(url, pool_pre_ping=True)
@@ -90,8 +121,66 @@ def sqlite_writers_take_turns(engine: Engine) -> None:
 
     @event.listens_for(engine, "begin")
     def _begin_immediate(connection) -> None:  # type: ignore[no-untyped-def]
-        reading = connection.get_execution_options().get(READ_ONLY_OPTION, False)
-        connection.exec_driver_sql("BEGIN" if reading else "BEGIN IMMEDIATE")
+        if connection.get_execution_options().get(READ_ONLY_OPTION, False):
+            connection.exec_driver_sql("BEGIN")
+        else:
+            begin_write(connection.connection.dbapi_connection, lambda: connection.exec_driver_sql("BEGIN IMMEDIATE"))
+
+
+def begin_write(dbapi_connection: sqlite3.Connection, last_try: Callable[[], object], *,
+                timeout_s: float = BUSY_TIMEOUT_S, poll_s: float = WRITE_LOCK_POLL_S,
+                clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep,
+                waits: WriteLockWaits = SQLITE_WRITE_LOCK_WAITS) -> None:
+    """``BEGIN IMMEDIATE`` on ``dbapi_connection``, trying every ``poll_s`` while another connection writes.
+
+    SQLite's own busy handler sleeps 1, 2, 5, 10, 15, 20, 25, 25, 25, 50, 50 and then 100 ms
+    between tries, without being woken when the lock is released: a writer that held the lock
+    for 12 ms kept the next one waiting 19 ms, for 60 ms 80 ms (measured here, SQLite 3.40).
+    Ingest workers that share one file take turns at that lock several times a second, and the
+    sleeps added to every wait (live, 95 ms a wait against 16 ms with this; docs/load_test.md).
+    Here the handler is off while the lock is tried (``PRAGMA busy_timeout=0``), and a failed try
+    costs a system call.
+
+    After ``timeout_s``, and at once on any error that is not "busy" (a broken connection, say),
+    the last try is ``last_try``: the caller's own statement through SQLAlchemy, so that what
+    fails raises the error it raised before (wrapped, the connection invalidated where it is
+    dead), not a bare driver error. The connection's busy timeout is then restored for the
+    transaction's own statements. A transaction whose tries found the lock held is counted in
+    ``waits``, with the time until it began (or gave up). A first try that succeeds bypasses
+    SQLAlchemy's statement log.
+    """
+    try:
+        previous_ms = int(dbapi_connection.execute("PRAGMA busy_timeout").fetchone()[0])
+        dbapi_connection.execute("PRAGMA busy_timeout=0")
+    except sqlite3.Error:
+        last_try()
+        return
+    start = clock()
+    busy = began = False
+    try:
+        while clock() < start + timeout_s:
+            try:
+                dbapi_connection.execute("BEGIN IMMEDIATE")
+                began = True
+                return
+            except sqlite3.Error as error:
+                if getattr(error, "sqlite_errorcode", 0) & 0xFF != sqlite3.SQLITE_BUSY:
+                    break
+                busy = True
+            sleep(poll_s)
+        last_try()
+        began = True
+    finally:
+        if busy:
+            waits.add(clock() - start)
+        try:
+            dbapi_connection.execute(f"PRAGMA busy_timeout={previous_ms}")
+        except sqlite3.Error:
+            if began:  # SQLAlchemy would see this begin fail with the transaction open
+                with contextlib.suppress(sqlite3.Error):
+                    dbapi_connection.rollback()
+                raise
+            # otherwise an error is already on its way out: that is the one to report
 
 
 READ_ONLY_OPTION = "adhesion_read_only"

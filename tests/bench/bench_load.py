@@ -146,7 +146,8 @@ def parse_metrics(text: str) -> tuple[dict[str, float], dict[str, int], dict[str
             stages.setdefault(f'{labels["stage"].strip(chr(34))} p{float(labels["quantile"].strip(chr(34))) * 100:g}', float(value))
         elif name == 'adhesion_gc_collections_total{generation="2"}':  # full collections: each pauses the process
             counters["gc_full_collections"] = counters.get("gc_full_collections", 0.0) + float(value)
-        elif name in ("adhesion_frames_received_total", "adhesion_ingest_queue_depth", "adhesion_estimates_stored_total"):
+        elif name in ("adhesion_frames_received_total", "adhesion_ingest_queue_depth", "adhesion_estimates_stored_total",
+                      "adhesion_sqlite_write_lock_waits_total", "adhesion_sqlite_write_lock_wait_seconds_total"):
             key = name.removeprefix("adhesion_")
             counters[key] = counters.get(key, 0.0) + float(value)
     return counters, rejected, stages
@@ -495,6 +496,8 @@ def report(o: Outcome) -> None:
         ("CPU whole runs serve / fleet (s, start-up included)", f"{o.cpu_s.get('serve', 0):.1f} / {o.cpu_s.get('fleet', 0):.1f}"),
         ("CPUs allowed serve / fleet", f"{o.affinity.get('serve', '?')} / {o.affinity.get('fleet', '?')}"),
         ("full garbage collections in the ingest workers (whole runs)", int(c.get("gc_full_collections", 0))),
+        ("SQLite write-lock waits in the ingest workers (transactions, s)",
+         f'{int(c.get("sqlite_write_lock_waits_total", 0))}, {c.get("sqlite_write_lock_wait_seconds_total", 0.0):.1f}'),
         *((f"stage {name} (s)", f"{value:.4f}") for name, value in sorted(o.stages.items())),
     ]
     width = max(len(name) for name, _ in rows)
@@ -522,7 +525,7 @@ def main() -> int:
     parser.add_argument("--database", choices=("sqlite", "postgresql"), default="sqlite",
                         help="SQLite in the run's directory, or a private database on the local PostgreSQL (ADHESION_TEST_POSTGRES_URL)")
     parser.add_argument("--channels", default=None, metavar="LIST",
-                        help="the fleet's --channels ('indicators': the issue's 10 channels; default all 14)")
+                        help=f"the fleet's --channels ('indicators': the issue's 10 channels; default {ALL_CHANNELS_LABEL})")
     args = parser.parse_args()
     try:
         counts = [int(n) for n in args.sweep.split(",")] if args.sweep else [args.vehicles]
