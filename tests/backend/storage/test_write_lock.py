@@ -120,7 +120,7 @@ def test_a_worker_engine_waits_for_another_connections_write_lock(tmp_path: Path
 
     def release_later() -> None:
         writing.wait()
-        time.sleep(0.1)  # the writer is trying by then
+        time.sleep(0.5)  # the writer is trying by then (it begins right after the event; 0.5 s of margin on a busy machine)
         holder.execute("INSERT INTO t VALUES (1)")
         holder.execute("COMMIT")
 
