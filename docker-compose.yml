@@ -93,6 +93,8 @@ services:
     environment:
       <<: *adhesion-env
       ADHESION_ZENOH_CONFIG: /etc/zenoh/clients/ingest-ingest.json5
+      # each worker's estimators in this many child processes: one per core given to the container
+      ADHESION_ESTIMATOR_PROCESSES: "2"
     volumes:
       - ./deploy/zenoh/clients:/etc/zenoh/clients:ro
     healthcheck:

@@ -54,6 +54,10 @@ class Settings(BaseSettings):
         35, ge=1, description="how long per-second estimates are kept before only rollups remain"
     )
     calibration: str = Field("", description="calibration files, comma-separated")
+    estimator_processes: int = Field(
+        0, ge=0, le=64,
+        description="child processes an ingest worker runs its vehicles' estimators in; 0: its own thread (docs/load_test.md)",
+    )
 
     # API security and observability (docs/security.md).
     api_auth: Literal["auto", "open", "required"] = Field(

@@ -15,6 +15,7 @@ from sqlalchemy import Engine
 from backend.core.config import Settings
 from backend.ingest.service import IngestService
 from backend.ingest.sink import IngestSink
+from backend.ingest.stream_processes import StreamProcesses
 from backend.network.matching import MapMatcher
 from backend.pipeline.calibrations import CalibrationFileError, Calibrations
 from backend.pipeline.estimators import production_specs
@@ -126,9 +127,16 @@ def build_ingest(settings: Settings, engine: Engine, transport: Transport, key_e
         calibrations = Calibrations.from_paths(settings.calibration_paths)
     except CalibrationFileError as exc:
         raise IngestSetupError(str(exc)) from None
-    log.info("estimators warmed up in %.1f s", warm_up_estimators(calibrations))
+    streams = None
+    if settings.estimator_processes:  # each child warms its own estimators up
+        try:
+            streams = StreamProcesses(settings.estimator_processes, matcher, calibrations)
+        except RuntimeError as exc:  # a child did not start
+            raise IngestSetupError(str(exc)) from None
+    else:
+        log.info("estimators warmed up in %.1f s", warm_up_estimators(calibrations))
     sink = IngestSink(sessions, matcher=matcher, segments=segments, calibrations=calibrations, specs=production_specs(),
-                      zone=settings.zone, low_threshold=settings.low_adhesion_threshold)
+                      zone=settings.zone, low_threshold=settings.low_adhesion_threshold, streams=streams)
     return IngestService(transport, sink, key_expr=key_expr, latency_log=latency_log)
 
 

@@ -35,7 +35,7 @@ from typing import TextIO
 from backend.codec import FRAMES_ALL_KEYEXPR, Frame, Rejection, decode_frame, parse_alive_key
 from backend.core.clock import Clock, SystemClock
 from backend.ingest.metrics import IngestMetrics
-from backend.ingest.sink import BatchResult, IngestSink, transient_database_error
+from backend.ingest.sink import BatchResult, IngestSink, PendingBatch, transient_database_error
 from backend.transport.base import LivelinessChange, Sample, Transport
 from estimator.vehicles import VEHICLE_CLASSES
 
@@ -46,6 +46,17 @@ RETRY_FIRST_S = 0.5  # first wait before a failed batch is tried again; doubles 
 RETRY_MAX_S = 5.0  # a restarted database is used within this long of accepting connections
 IDLE_POLL_S = 0.25  # longest wait for a first frame before the worker looks at its stop flag again
 STOP_RETRY_S = 10.0  # when stopping, how long a failing batch is still retried before it is counted as failed
+
+
+class _InFlight:
+    """A decoded batch on its way through the sink (begun, or to be processed whole)."""
+
+    def __init__(self, batch: list[_Queued], started: float, decoded_at: float, frames: list[Frame], rejections: list[Rejection],
+                 received: dict[tuple[str, str, str, int], float]) -> None:
+        self.batch, self.started, self.decoded_at = batch, started, decoded_at
+        self.frames, self.rejections, self.received = frames, rejections, received
+        self.pending: PendingBatch | None = None
+        self.begin_error: BaseException | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -134,6 +145,7 @@ class IngestService:
                 # Never touch the sink from here while the worker still uses it.
                 log.error("ingest worker still draining after %.0f s (%d frames queued)", timeout_s, self._queue.qsize())
                 return
+        self.sink.close()
         if self._latency_log is not None:
             self._latency_log.close()
             self._latency_log = None
@@ -175,9 +187,10 @@ class IngestService:
         if vehicle is not None and not change.alive:
             self._offline.put(vehicle)
 
-    def _take_batch(self) -> list[_Queued]:
+    def _take_batch(self, wait: bool = True) -> list[_Queued]:
         """The next batch: closed ``batch_interval_s`` after its oldest frame was received, or at
-        ``batch_max`` frames (empty: nothing came for ``IDLE_POLL_S`` or the interval).
+        ``batch_max`` frames (empty: nothing came for ``IDLE_POLL_S`` or the interval). Without
+        ``wait``, only what is queued now (empty: nothing is).
 
         Counted from the oldest frame's arrival, not from when this batch was started: frames that
         queued up while the previous batch was processed are taken at once, so a busy worker does
@@ -185,9 +198,17 @@ class IngestService:
         divided by one minus the worker's load: 1.25 s at 80 % of a core, for a 0.25 s interval).
         """
         try:
-            first = self._queue.get(timeout=min(self.batch_interval_s, IDLE_POLL_S))
+            first = self._queue.get(timeout=min(self.batch_interval_s, IDLE_POLL_S)) if wait else self._queue.get_nowait()
         except queue.Empty:
             return []
+        if not wait:
+            batch = [first]
+            while len(batch) < self.batch_max:
+                try:
+                    batch.append(self._queue.get_nowait())
+                except queue.Empty:
+                    break
+            return batch
         batch = [first]
         deadline = first.received_monotonic + self.batch_interval_s
         while len(batch) < self.batch_max:
@@ -208,21 +229,94 @@ class IngestService:
                 log.exception("could not store the open passes at shutdown")
 
     def _drain(self) -> None:
+        # Where the estimators run in other processes, the next batch is handed to them before the
+        # batch before is stored, so that they work while this thread writes (IngestSink.begin).
+        overlapping = bool(getattr(getattr(self.sink, "streams", None), "overlaps", False))
+        in_flight: _InFlight | None = None
         while not (self._stop.is_set() and self._queue.empty()):
-            batch = self._take_batch()
+            if in_flight is not None and in_flight.pending is None:
+                # to be processed whole (abandoned, or its beginning failed): before any batch is begun after it
+                self._finish(in_flight)
+                in_flight = None
+            batch = self._take_batch(wait=in_flight is None)  # a batch in flight is completed at once when nothing waits
             self.metrics.queue_depth = self._queue.qsize()
-            if batch:
+            if overlapping:
+                begun = self._begin(batch) if batch else None
+                if in_flight is not None:
+                    self._finish(in_flight, following=begun)
+                in_flight = begun
+            elif batch:
                 self._process(batch)
-            while not self._offline.empty():
-                vehicle = self._offline.get()
-                log.info("vehicle %s/%s offline: its open pass is stored and its state dropped", *vehicle,
-                         extra={"event": "vehicle_offline", "fleet": vehicle[0], "vehicle_id": vehicle[1]})
-                try:
-                    self.sink.forget(vehicle)  # its state is dropped; its open pass is stored
-                except Exception:
-                    log.exception("could not store the open pass of %s/%s", *vehicle)
+            self._forget_offline()
+        if in_flight is not None:
+            self._finish(in_flight)
+
+    def _forget_offline(self) -> None:
+        while not self._offline.empty():
+            vehicle = self._offline.get()
+            log.info("vehicle %s/%s offline: its open pass is stored and its state dropped", *vehicle,
+                     extra={"event": "vehicle_offline", "fleet": vehicle[0], "vehicle_id": vehicle[1]})
+            try:
+                self.sink.forget(vehicle)  # its state is dropped; its open pass is stored
+            except Exception:
+                log.exception("could not store the open pass of %s/%s", *vehicle)
 
     def _process(self, batch: list[_Queued]) -> None:
+        decoded = self._decode(batch)
+        self._finish(decoded)
+
+    def _begin(self, batch: list[_Queued]) -> _InFlight:
+        """Decode a batch and hand it to the estimators (the sink's first half); stored by :meth:`_finish`."""
+        flight = self._decode(batch)
+        try:
+            flight.pending = self.sink.begin(flight.frames, flight.rejections)
+        except Exception as error:  # the database was not readable: _finish retries the whole batch
+            flight.begin_error = error
+        return flight
+
+    def _finish(self, flight: _InFlight, following: _InFlight | None = None) -> None:
+        """Store a batch (complete what was begun, retrying the whole batch on a transient failure).
+
+        ``following``: the batch begun after it. If this one fails, or was not begun, that one is
+        abandoned before this one is processed whole (its vehicles' states would see its frames
+        before this batch's), and is processed whole after it.
+        """
+        decoded_at = time.monotonic()
+        first = (lambda: self.sink.complete(flight.pending)) if flight.pending is not None else None
+
+        def abandon_following() -> None:
+            if following is not None and following.pending is not None:
+                pending, following.pending = following.pending, None
+                try:
+                    self.sink.abandon(pending)
+                except Exception:  # its frames are processed whole anyway
+                    log.exception("could not abandon the batch begun after a failed one")
+
+        if first is None:  # processed whole, so after the one begun after it: that one goes first
+            abandon_following()
+        result = self._store(flight.frames, flight.rejections, len(flight.batch), first=first, first_error=flight.begin_error,
+                             on_failure=abandon_following)
+        if result is None:
+            return
+        stored_at = time.monotonic()
+        committed_ns = time.time_ns()
+        sink_s = stored_at - decoded_at
+        started, received = flight.started, flight.received
+        batch = flight.batch
+        self.metrics.batch(
+            accepted=result.accepted, duplicate=result.duplicate, conflict=result.conflict, rejected=result.rejected,
+            estimates=result.estimates, passes=result.passes, failed=sum(result.failed.values()),
+            stages_s={"decode": flight.decoded_at - started, "estimate": result.estimate_s, "store": max(0.0, sink_s - result.estimate_s)},
+            queue_waits_s=[started - item.received_monotonic for item in batch],
+            latencies_s=[stored_at - received[key] for key in result.completing if key in received],
+        )
+        if self._latency_log is not None and result.completing:
+            self._latency_log.write("".join(f"{f}\t{v}\t{b}\t{q}\t{committed_ns}\n" for f, v, b, q in result.completing))
+            self._latency_log.flush()
+        if self.on_batch is not None:
+            self.on_batch(result.estimates)
+
+    def _decode(self, batch: list[_Queued]) -> _InFlight:
         started = time.monotonic()
         now_ns = self.clock.now_ns()
         frames: list[Frame] = []
@@ -239,33 +333,29 @@ class IngestService:
             else:
                 frames.append(decoded)
                 received.setdefault((decoded.fleet, decoded.vehicle_id, decoded.boot_id, decoded.seq), item.received_monotonic)
-        decoded_at = time.monotonic()
-        result = self._store(frames, rejections, len(batch))
-        if result is None:
-            return
-        stored_at = time.monotonic()
-        committed_ns = time.time_ns()
-        sink_s = stored_at - decoded_at
-        self.metrics.batch(
-            accepted=result.accepted, duplicate=result.duplicate, conflict=result.conflict, rejected=result.rejected,
-            estimates=result.estimates, passes=result.passes, failed=sum(result.failed.values()),
-            stages_s={"decode": decoded_at - started, "estimate": result.estimate_s, "store": max(0.0, sink_s - result.estimate_s)},
-            queue_waits_s=[started - item.received_monotonic for item in batch],
-            latencies_s=[stored_at - received[key] for key in result.completing if key in received],
-        )
-        if self._latency_log is not None and result.completing:
-            self._latency_log.write("".join(f"{f}\t{v}\t{b}\t{q}\t{committed_ns}\n" for f, v, b, q in result.completing))
-            self._latency_log.flush()
-        if self.on_batch is not None:
-            self.on_batch(result.estimates)
+        return _InFlight(batch, started, time.monotonic(), frames, rejections, received)
 
-    def _store(self, frames: list[Frame], rejections: list[Rejection], size: int) -> BatchResult | None:
-        """The sink's result for the batch, retried while the failure is transient (None: counted as failed)."""
+    def _store(self, frames: list[Frame], rejections: list[Rejection], size: int, *,
+               first: Callable[[], BatchResult] | None = None, first_error: BaseException | None = None,
+               on_failure: Callable[[], None] | None = None) -> BatchResult | None:
+        """The sink's result for the batch, retried while the failure is transient (None: counted as failed).
+
+        ``first``: the first try (the completion of a batch begun earlier), or ``first_error``, how
+        its beginning failed; the retries process the batch whole. ``on_failure`` is called once,
+        after the first failure.
+        """
         delay = RETRY_FIRST_S
         while True:
             try:
-                result = self.sink.process(frames, rejections)
+                if first_error is not None:
+                    failed, first_error, first = first_error, None, None
+                    raise failed
+                attempt, first = first or (lambda: self.sink.process(frames, rejections)), None
+                result = attempt()
             except Exception as error:
+                if on_failure is not None:
+                    on_failure, failure_hook = None, on_failure
+                    failure_hook()
                 transient = transient_database_error(error)
                 if not transient or self._give_up_retrying():
                     if not transient:

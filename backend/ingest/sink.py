@@ -33,7 +33,7 @@ import math
 import sqlite3
 import time
 from collections import Counter, defaultdict
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, field, replace
 from zoneinfo import ZoneInfo
 
@@ -43,10 +43,11 @@ from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session, sessionmaker
 
 from backend.codec import Frame, Rejection, RejectReason, frame_digest
+from backend.ingest.streams import LocalStreams, PushOutcome, StreamHandle, StreamHost
 from backend.network.matching import MapMatcher
 from backend.pipeline.calibrations import Calibrations
 from backend.pipeline.passes import Pass, PassBuilder
-from backend.pipeline.sensor_health import FleetHealthReference, VehicleHealthTracker
+from backend.pipeline.sensor_health import VehicleHealthTracker
 from backend.pipeline.vehicle_stream import EstimateRecord, VehicleStream
 from backend.storage.db import read_session_factory
 from backend.storage.estimates_store import estimate_rows, insert_estimate_rows, store_passes
@@ -130,7 +131,7 @@ class BatchResult:
 @dataclass
 class _VehicleState:
     pk: int | None  # None until the vehicle's row is created (in the batch's write transaction)
-    stream: VehicleStream
+    stream: StreamHandle  # a VehicleStream where the sink's own thread runs the estimators (LocalStreams)
     first_write: bool = True  # the state is new in this process: its first batch checks the row's class
     passes: PassBuilder = field(default_factory=PassBuilder)
     missing_reported: int = 0
@@ -157,6 +158,23 @@ class _VehiclePlan:
     passes_before: PassBuilder  # the vehicle's passes before this batch (what a failure goes back to)
 
 
+#: A vehicle's part of a batch between begin and complete: (key, state, frames, predicted claims).
+_Ready = tuple[tuple[str, str], _VehicleState, list[Frame], list[Claim]]
+
+
+@dataclass
+class PendingBatch:
+    """A batch between :meth:`IngestSink.begin` and :meth:`IngestSink.complete`."""
+
+    rejections: Sequence[Rejection]
+    by_vehicle: dict[tuple[str, str], list[Frame]]  # sorted by key
+    refs: dict[tuple[str, str], list[FrameRef]]
+    ready: list[_Ready]  # the vehicles whose frames were handed to their estimators
+    ticket: object  # the estimators' work (StreamHost.submit)
+    result: BatchResult
+    again: dict[int, PushOutcome] = field(default_factory=dict)  # by position in ready: pushed again (IngestSink._push_again)
+
+
 @dataclass
 class _VehicleRejections:
     reasons: Counter[str] = field(default_factory=Counter)
@@ -178,6 +196,7 @@ class IngestSink:
         low_threshold: float,
         max_gap_s: float = 2.0,
         now: Callable[[], dt.datetime] = lambda: dt.datetime.now(dt.UTC),
+        streams: StreamHost | None = None,
     ) -> None:
         self._sessions = sessions
         self._read_sessions = read_session_factory(sessions)
@@ -193,21 +212,84 @@ class IngestSink:
         # Open passes of vehicles whose state was dropped (vehicle pk, builder): stored estimates
         # waiting for their pass, continued by the vehicle's next state or stored by flush().
         self._parked: dict[tuple[str, str], tuple[int, PassBuilder]] = {}
-        self._fleet_health = FleetHealthReference()  # sensor health: what is normal over the fleet
+        #: Where the vehicles' estimators run (default: here, in the caller's thread).
+        self.streams: StreamHost = streams if streams is not None else LocalStreams(self._make_stream)
+        self._pending: list[PendingBatch] = []  # begun, not completed yet, in the order begun
+
+    def _make_stream(self, fleet: str, vehicle_id: str, vehicle_class: str, health: VehicleHealthTracker) -> VehicleStream:
+        estimators = VehicleEstimators(VEHICLE_CLASSES[vehicle_class], self._calibrations.for_class(vehicle_class), self._specs)
+        return VehicleStream(fleet, vehicle_id, estimators, self._matcher, self._max_gap_s, health)
+
+    def close(self) -> None:
+        """Stop the estimator processes, if any (the sink takes no batch after this)."""
+        self.streams.close()
 
     def process(self, frames: Sequence[Frame], rejections: Sequence[Rejection] = ()) -> BatchResult:
         """Store one batch (frames of any vehicles, each vehicle's in order)."""
+        if self._pending:
+            raise RuntimeError("batches must be completed in the order they were begun: complete or abandon the pending ones first")
+        return self.complete(self.begin(frames, rejections))
+
+    def begin(self, frames: Sequence[Frame], rejections: Sequence[Rejection] = ()) -> PendingBatch:
+        """The first half of :meth:`process`: read what the database holds of the batch's frames and
+        hand every vehicle's new frames to its estimators.
+
+        Where the estimators run in other processes (``streams.overlaps``) they work while the
+        caller completes the batch before: ``begin(next)``, then ``complete(previous)``, then
+        ``complete(next)``; batches are completed in the order begun. Each vehicle's frames reach
+        its estimators in order: where a vehicle's state was dropped or replaced after a batch
+        was begun (one of its frames failed, its claims changed, it went offline), that batch's
+        frames are pushed again through its state now, before a later batch's (here) or at
+        :meth:`complete`. If a batch fails as a whole, the one begun after it must be
+        :meth:`abandon`-ed before the failed one is retried, and then processed again.
+        """
         result = BatchResult()
-        now = self._now()
-        by_vehicle: dict[tuple[str, str], list[Frame]] = defaultdict(list)
+        grouped: dict[tuple[str, str], list[Frame]] = defaultdict(list)
         for frame in frames:
-            by_vehicle[frame.vehicle].append(frame)
-        rejected = self._rejections_by_vehicle(rejections, result)
+            grouped[frame.vehicle].append(frame)
         # Sorted: every worker locks vehicle rows in the same order (no deadlock between them).
-        keys = sorted(by_vehicle)
+        by_vehicle = {key: grouped[key] for key in sorted(grouped)}
+        try:
+            refs, ready = self._prepare(by_vehicle, result)
+            started = time.perf_counter()
+            for earlier in self._pending:  # their frames first, where a vehicle's state changed since
+                self._push_again(earlier, only=by_vehicle.keys())
+            ticket = self.streams.submit([(state.stream, _accepted(frames, predicted)) for _key, state, frames, predicted in ready])
+            result.estimate_s += time.perf_counter() - started
+        except Exception:
+            for key in by_vehicle:  # no state may stay ahead of the database (see complete)
+                self._drop_state(key, None)
+            raise
+        pending = PendingBatch(rejections, by_vehicle, refs, ready, ticket, result)
+        self._pending.append(pending)
+        return pending
+
+    def abandon(self, pending: PendingBatch) -> None:
+        """Give up a begun batch (the one before it failed): its vehicles' states, which saw its
+        frames, are dropped (their open passes kept); process its frames again afterwards."""
+        self._pending.remove(pending)
+        self.streams.collect(pending.ticket)  # read and ignored: a child answers in order
+        for key, state, _frames, _predicted in pending.ready:
+            if self._vehicles.get(key) is state:
+                self._drop_state(key, state.passes.copy())  # none of its records were added to the passes
+
+    def complete(self, pending: PendingBatch) -> BatchResult:
+        """The second half of :meth:`process`: take the estimates, claim the frames and store the batch."""
+        if not self._pending or self._pending[0] is not pending:
+            raise RuntimeError("batches must be completed in the order they were begun")
+        self._pending.pop(0)
+        result = pending.result
+        now = self._now()
+        rejected = self._rejections_by_vehicle(pending.rejections, result)
+        keys = list(pending.by_vehicle)
         plans: list[_VehiclePlan] = []
         try:
-            plans = self._estimate_batch({key: by_vehicle[key] for key in keys}, result)
+            started = time.perf_counter()
+            pushed = self.streams.collect(pending.ticket)
+            self._push_again(pending)
+            pushed = [pending.again.get(i, outcome) for i, outcome in enumerate(pushed)]
+            result.estimate_s += time.perf_counter() - started
+            plans = self._plans(pending, pushed, result)
             with self._sessions() as session, session.begin():
                 _lock_vehicle_rows(session, sorted(set(keys) | set(rejected)))
                 plans = self._claim(session, plans, result, now)
@@ -218,7 +300,7 @@ class IngestSink:
             # The transaction is gone: no in-memory state may stay ahead of it (cached keys of rows
             # that were never committed, estimator windows that saw frames the ledger does not have).
             before = {plan.key: plan.passes_before for plan in plans}
-            for key in by_vehicle:
+            for key in pending.by_vehicle:
                 self._drop_state(key, before.get(key))
             raise
         return result
@@ -226,30 +308,74 @@ class IngestSink:
     def _drop_state(self, key: tuple[str, str], passes_before: PassBuilder | None) -> None:
         """Forget a vehicle's state that ran ahead of the database, keeping the open pass it had
         before (``passes_before``: its estimates were committed by an earlier batch)."""
-        state = self._vehicles.pop(key, None)
+        state = self._pop_state(key)
         if state is not None and state.pk is not None and passes_before is not None and passes_before.pending():
             self._parked[key] = (state.pk, passes_before)
 
-    def _estimate_batch(self, by_vehicle: dict[tuple[str, str], list[Frame]], result: BatchResult) -> list[_VehiclePlan]:
-        """Run each vehicle's estimators on the frames the ledger does not hold yet, before the
-        write transaction (reads only: on SQLite, other workers write meanwhile)."""
+    def _pop_state(self, key: tuple[str, str]) -> _VehicleState | None:
+        state = self._vehicles.pop(key, None)
+        if state is not None:
+            self.streams.discard(state.stream)
+        return state
+
+    def _prepare(self, by_vehicle: dict[tuple[str, str], list[Frame]], result: BatchResult
+                 ) -> tuple[dict[tuple[str, str], list[FrameRef]], list[_Ready]]:
+        """What the ledger holds of each vehicle's frames, and each vehicle's state (made if new),
+        before the write transaction (reads only: on SQLite, other workers write meanwhile)."""
         with self._read_sessions() as session:
             pks = self._known_pks(session, list(by_vehicle))
             refs = {key: [FrameRef(f.boot_id, f.seq, f.t0_ns, frame_digest(f)) for f in frames] for key, frames in by_vehicle.items()}
             known = {key: pk for key, pk in pks.items() if pk is not None}
             peeked = peek_many(session, {pk: refs[key] for key, pk in known.items()})
             health = {key: load_health(session, pk) for key, pk in known.items() if key not in self._vehicles}
-        plans = []
+        ready = []
         for key, frames in by_vehicle.items():
             # A vehicle the database has never seen holds no frame yet (repeats in the batch aside).
             predicted = peeked[known[key]] if key in known else peek_unknown(refs[key])
-            passes_before = None
-            try:  # one vehicle's bad data (or a bug its data triggers) costs that vehicle only
+            try:
                 state = self._vehicles.get(key) or self._new_state(frames[0], pks[key], health.get(key, {}))
-                passes_before = state.passes.copy()
-                plan = self._estimate(key, state, frames, refs[key], predicted, passes_before)
-            except Exception:
-                self._log_failed(key, frames)
+            except Exception as error:  # one vehicle's bad data (or a bug its data triggers) costs that vehicle only
+                self._log_failed(key, frames, error)
+                self._drop_state(key, None)
+                result.failed[key] = len(frames)
+                continue
+            ready.append((key, state, frames, predicted))
+        return refs, ready
+
+    def _push_again(self, pending: PendingBatch, only: Collection[tuple[str, str]] | None = None) -> None:
+        """Push the frames of every vehicle (of ``only``) whose state changed since ``pending`` was
+        begun again through its state now (made anew if it has none); the outcomes go to
+        ``pending.again``, so that no estimate comes from a dropped state."""
+        stale = [i for i, (key, state, _frames, _predicted) in enumerate(pending.ready)
+                 if (only is None or key in only) and self._vehicles.get(key) is not state]
+        if not stale:
+            return
+        keys = [pending.ready[i][0] for i in stale]
+        with self._read_sessions() as session:
+            pks = self._known_pks(session, keys)
+            health = {key: load_health(session, pk) for key, pk in pks.items() if pk is not None and key not in self._vehicles}
+        redo = []
+        for i in stale:
+            key, _old, frames, predicted = pending.ready[i]
+            try:
+                state = self._vehicles.get(key) or self._new_state(frames[0], pks[key], health.get(key, {}))
+            except Exception as error:
+                pending.again[i] = error
+                continue
+            pending.ready[i] = (key, state, frames, predicted)
+            redo.append(i)
+        again = self.streams.push_many([(pending.ready[i][1].stream, _accepted(pending.ready[i][2], pending.ready[i][3])) for i in redo])
+        pending.again.update(zip(redo, again, strict=True))
+
+    def _plans(self, pending: PendingBatch, pushed: list[PushOutcome], result: BatchResult) -> list[_VehiclePlan]:
+        """Each vehicle's part of the batch from what its estimators gave (a vehicle that failed: counted, its state dropped)."""
+        plans = []
+        for (key, state, frames, predicted), outcome in zip(pending.ready, pushed, strict=True):
+            passes_before = state.passes.copy()  # as the batch before left them (complete runs in batch order)
+            try:
+                plan = self._estimate(key, state, frames, pending.refs[key], predicted, passes_before, outcome)
+            except Exception as error:
+                self._log_failed(key, frames, error)
                 plan = None
             if plan is None:  # nothing of it is claimed
                 self._drop_state(key, passes_before)
@@ -286,13 +412,18 @@ class IngestSink:
                 log.info("claims of %s/%s changed since the estimate; its estimators restart", *plan.key,
                          extra={"event": "claims_changed", "fleet": plan.key[0], "vehicle_id": plan.key[1]})
                 pk = plan.state.pk
-                self._vehicles.pop(plan.key, None)
+                self._pop_state(plan.key)
                 health_flags = load_health(session, pk)
                 try:
                     state = self._new_state(plan.frames[0], pk, health_flags, passes=plan.passes_before.copy())
-                    redone = self._estimate(plan.key, state, plan.frames, plan.refs, actual, plan.passes_before)
-                except Exception:
-                    self._log_failed(plan.key, plan.frames)
+                    started = time.perf_counter()
+                    [outcome] = self.streams.push_many([(state.stream, _accepted(plan.frames, actual))])
+                    elapsed = time.perf_counter() - started
+                    redone = self._estimate(plan.key, state, plan.frames, plan.refs, actual, plan.passes_before, outcome)
+                    if redone is not None:
+                        redone.part.estimate_s += elapsed
+                except Exception as error:
+                    self._log_failed(plan.key, plan.frames, error)
                     redone = None
                 if redone is None:
                     self._fail(session, replace(plan, claims=actual), result)
@@ -310,8 +441,8 @@ class IngestSink:
         except Exception as error:
             if transient_database_error(error):
                 raise
-            self._log_failed(plan.key, plan.frames)
-            self._vehicles.pop(plan.key, None)  # new in this batch: it has no earlier pass to keep
+            self._log_failed(plan.key, plan.frames, error)
+            self._pop_state(plan.key)  # new in this batch: it has no earlier pass to keep
             result.failed[plan.key] = len(plan.frames)
             return False
         plan.state.pk = pk
@@ -319,10 +450,7 @@ class IngestSink:
 
     def _new_state(self, frame: Frame, pk: int | None, health_flags: dict, passes: PassBuilder | None = None) -> _VehicleState:
         """A vehicle's state, going on with ``passes`` or else with its parked open pass, if any."""
-        estimators = VehicleEstimators(VEHICLE_CLASSES[frame.vehicle_class], self._calibrations.for_class(frame.vehicle_class), self._specs)
-        health = VehicleHealthTracker(frame.vehicle_class, frame.vehicle, self._fleet_health)
-        health.restore(health_flags)  # a restarted worker keeps the flags it had
-        stream = VehicleStream(frame.fleet, frame.vehicle_id, estimators, self._matcher, self._max_gap_s, health)
+        stream = self.streams.new_stream(frame.fleet, frame.vehicle_id, frame.vehicle_class, health_flags)
         parked = self._parked.get(frame.vehicle)
         if passes is None and parked is not None and parked[0] == pk:
             passes = self._parked.pop(frame.vehicle)[1]
@@ -330,27 +458,23 @@ class IngestSink:
         return state
 
     def _estimate(self, key: tuple[str, str], state: _VehicleState, frames: list[Frame], refs: list[FrameRef],
-                  claims: list[Claim], passes_before: PassBuilder) -> _VehiclePlan | None:
+                  claims: list[Claim], passes_before: PassBuilder, pushed: PushOutcome) -> _VehiclePlan | None:
         """One vehicle's part of the batch, computed in memory (None: its estimators failed).
 
-        ``passes_before`` is a copy of the vehicle's passes as they were before this batch.
+        ``passes_before`` is a copy of the vehicle's passes as they were before this batch;
+        ``pushed``, what its stream gave for the frames ``claims`` accept (:func:`_accepted`).
         """
-        accepted = [f for f, c in zip(frames, claims) if c in (Claim.ACCEPTED, Claim.RECLAIMED)]
+        accepted = _accepted(frames, claims)
         part = BatchResult(accepted=len(accepted), duplicate=sum(c is Claim.DUPLICATE for c in claims),
                            conflict=sum(c is Claim.CONFLICT for c in claims))
-        records: list[EstimateRecord] = []
-        started = time.perf_counter()
-        try:
-            for frame in accepted:
-                completed = state.stream.push(frame)
-                if any(math.isfinite(r.mu) for r in completed):
-                    part.completing.append((frame.fleet, frame.vehicle_id, frame.boot_id, frame.seq))
-                records.extend(completed)
-        except Exception:
-            self._log_failed(key, frames)
+        if isinstance(pushed, BaseException):
+            self._log_failed(key, frames, pushed)
             return None
-        finally:
-            part.estimate_s += time.perf_counter() - started
+        records: list[EstimateRecord] = []
+        for frame, completed in zip(accepted, pushed, strict=True):
+            if any(math.isfinite(r.mu) for r in completed):
+                part.completing.append((frame.fleet, frame.vehicle_id, frame.boot_id, frame.seq))
+            records.extend(completed)
         # Estimates are stored with the frame that completes them (latency, interfaces.md §3)
         # and linked to their pass when it ends. Off the map, or direction not known yet: in no pass.
         located = []
@@ -403,7 +527,7 @@ class IngestSink:
                 except Exception as vehicle_error:
                     if transient_database_error(vehicle_error):
                         raise
-                    self._log_failed(plan.key, plan.accepted)
+                    self._log_failed(plan.key, plan.accepted, vehicle_error)
                     self._fail(session, plan, result)
         for plan in done:
             plan.state.first_write = False
@@ -434,10 +558,10 @@ class IngestSink:
         result.failed[plan.key] = len(plan.refs)
 
     @staticmethod
-    def _log_failed(key: tuple[str, str], frames: Sequence[Frame]) -> None:
-        log.exception("frames of %s/%s could not be processed; counted as failed", *key,
-                      extra={"event": "vehicle_frames_failed", "fleet": key[0], "vehicle_id": key[1], "frames": len(frames),
-                             "seq_first": frames[0].seq if frames else None, "seq_last": frames[-1].seq if frames else None})
+    def _log_failed(key: tuple[str, str], frames: Sequence[Frame], error: BaseException) -> None:
+        log.error("frames of %s/%s could not be processed; counted as failed", *key, exc_info=error,
+                  extra={"event": "vehicle_frames_failed", "fleet": key[0], "vehicle_id": key[1], "frames": len(frames),
+                         "seq_first": frames[0].seq if frames else None, "seq_last": frames[-1].seq if frames else None})
 
     def flush(self, vehicle: tuple[str, str] | None = None) -> int:
         """End open passes (all vehicles, or one that went offline, and those parked) and store them.
@@ -509,10 +633,10 @@ class IngestSink:
         try:
             self.flush(vehicle)
         finally:
-            state = self._vehicles.pop(vehicle, None)
+            state = self._pop_state(vehicle)
             if state is not None and state.pk is not None and state.passes.pending():
                 self._parked[vehicle] = (state.pk, state.passes)
-            self._fleet_health.forget(vehicle)
+            self.streams.forget_vehicle(vehicle)
 
     @staticmethod
     def _rejections_by_vehicle(rejections: Sequence[Rejection], result: BatchResult) -> dict[tuple[str, str], _VehicleRejections]:
@@ -554,6 +678,11 @@ class IngestSink:
             session.execute(statement.on_conflict_do_update(
                 index_elements=["vehicle_pk", "reason"], set_={"count": VehicleRejection.count + statement.excluded.count}
             ))
+
+
+def _accepted(frames: Sequence[Frame], claims: Sequence[Claim]) -> list[Frame]:
+    """The frames the ledger gives (or would give) this worker: its estimators see these."""
+    return [f for f, c in zip(frames, claims) if c in (Claim.ACCEPTED, Claim.RECLAIMED)]
 
 
 def _max_seq_by_boot(frames: Sequence[Frame]) -> dict[str, tuple[int, int]]:

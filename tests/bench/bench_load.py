@@ -26,6 +26,10 @@ With ``--ingest-workers N`` serve runs N ingest workers in one shard group (its 
 ``adhesion ingest`` children, ``serve --ingest-workers``). Serve's ``/metrics`` then counts its
 own share only, so the frames are accounted from the database (the vehicles' counters and
 rejections, summed over every worker) and the latency logs of all workers are joined.
+With ``--estimator-processes P`` serve runs with ``ADHESION_ESTIMATOR_PROCESSES=P``: its worker's
+estimators in P child processes, whose CPU is reported with serve's other children ("child N"; one
+of them is multiprocessing's resource tracker). Children of ``--ingest-workers`` children are not
+sampled.
 
 The last line is ``PASS`` (no frame lost, dropped or failed, p99 ≤ 2 s) or ``FAIL`` and the exit
 status says the same. ``--sweep`` runs increasing N, stops at the first that fails and reports
@@ -107,6 +111,7 @@ class Outcome:
     affinity: dict[str, str] = field(default_factory=dict)
     ingest_workers: int = 1
     database: str = "sqlite"
+    estimator_processes: int = 0
 
     @property
     def accounted(self) -> int:
@@ -286,10 +291,12 @@ def children_of(pid: int, expected: int, timeout_s: float = 60.0) -> list[int]:
 
 
 def run_once(vehicles: int, duration_s: float, *, keep: Path | None, drain_timeout_s: float, warmup_s: float,
-             ingest_workers: int = 1, database: str = "sqlite", pin: bool = False, channels: str | None = None) -> Outcome:
+             ingest_workers: int = 1, database: str = "sqlite", pin: bool = False, channels: str | None = None,
+             estimator_processes: int = 0) -> Outcome:
     with private_database(database) as database_url:
         outcome = _run_once(vehicles, duration_s, keep=keep, drain_timeout_s=drain_timeout_s, warmup_s=warmup_s,
-                            ingest_workers=ingest_workers, database_url=database_url, pin=pin, channels=channels)
+                            ingest_workers=ingest_workers, database_url=database_url, pin=pin, channels=channels,
+                            estimator_processes=estimator_processes)
     outcome.database = database
     return outcome
 
@@ -315,8 +322,10 @@ def _pinned(cpu: int | None):  # type: ignore[no-untyped-def]
 
 
 def _run_once(vehicles: int, duration_s: float, *, keep: Path | None, drain_timeout_s: float, warmup_s: float,
-              ingest_workers: int, database_url: str | None, pin: bool = False, channels: str | None = None) -> Outcome:
-    outcome = Outcome(vehicles, duration_s, warmup_s=warmup_s, ingest_workers=ingest_workers, channels=channels or ALL_CHANNELS_LABEL)
+              ingest_workers: int, database_url: str | None, pin: bool = False, channels: str | None = None,
+              estimator_processes: int = 0) -> Outcome:
+    outcome = Outcome(vehicles, duration_s, warmup_s=warmup_s, ingest_workers=ingest_workers, channels=channels or ALL_CHANNELS_LABEL,
+                      estimator_processes=estimator_processes)
     with tempfile.TemporaryDirectory(prefix="bench-load-") as tmp:
         workdir = keep or Path(tmp)
         workdir.mkdir(parents=True, exist_ok=True)
@@ -324,7 +333,7 @@ def _run_once(vehicles: int, duration_s: float, *, keep: Path | None, drain_time
         endpoint = f"tcp/127.0.0.1:{zenoh_port}"
         url = database_url or f"sqlite:///{workdir / 'adhesion.db'}"
         env = {**os.environ, "ADHESION_DATABASE_URL": url, "ADHESION_ZENOH_LISTEN": endpoint,
-               "PYTHONPATH": str(ROOT)}
+               "ADHESION_ESTIMATOR_PROCESSES": str(estimator_processes), "PYTHONPATH": str(ROOT)}
         prepare(workdir, env)
         outcome.speed_before = machine_speed(0 if pin else None)
         latency_log, publish_log = workdir / "latency.tsv", workdir / "published.npz"
@@ -334,7 +343,10 @@ def _run_once(vehicles: int, duration_s: float, *, keep: Path | None, drain_time
                                      env=env, cwd=workdir, stdout=serve_out, stderr=subprocess.STDOUT, preexec_fn=_pinned(0 if pin else None))
             try:
                 _wait_http(http_port, serve)
-                workers = {f"worker {i + 1}": pid for i, pid in enumerate(children_of(serve.pid, ingest_workers - 1))} if ingest_workers > 1 else {}
+                # serve's children: its other ingest workers, and every worker's estimator processes
+                # (with the spawn start method's resource tracker): their CPU is the ingest's too
+                children = children_of(serve.pid, ingest_workers - 1) if ingest_workers > 1 or estimator_processes else []
+                workers = {f"child {i + 1}": pid for i, pid in enumerate(children)}
                 if ingest_workers > 1:  # the children join the shard group (they print it, into serve's log)
                     _wait_log(workdir / "serve.log", "ingesting ", ingest_workers - 1, serve)
                 outcome.load_before = os.getloadavg()
@@ -464,6 +476,7 @@ def report(o: Outcome) -> None:
         ("vehicles × seconds", f"{o.vehicles} × {o.duration_s:g}"),
         ("channels per frame", o.channels),
         ("ingest workers (serve's own + children), database", f"{o.ingest_workers}, {o.database}"),
+        ("estimator processes per worker (0: the worker's own thread)", o.estimator_processes),
         ("load average before / after (1, 5, 15 min)", " / ".join(" ".join(f"{x:.2f}" for x in load) for load in (o.load_before, o.load_after))
          + f"  ({os.cpu_count()} cores)"),
         ("machine speed before / after (M loop iterations/s, one core)", f"{o.speed_before:.1f} / {o.speed_after:.1f}"),
@@ -488,9 +501,9 @@ def report(o: Outcome) -> None:
          f"{o.publish_cpu_s.get('serve', 0) / wall:.2f} / {o.publish_cpu_s.get('serve busiest thread', 0) / wall:.2f}"),
         ("serve CPU per published frame", f"{1e3 * o.publish_cpu_s.get('serve', 0) / max(o.published, 1):.2f} ms"),
         *((f"{name}: cores while publishing, CPU per frame", f"{cpu / wall:.2f}, {1e3 * cpu / max(o.published, 1):.2f} ms")
-          for name, cpu in o.publish_cpu_s.items() if name.startswith("worker ")),
-        ("ingest CPU per published frame, all workers",
-         f"{1e3 * sum(v for k, v in o.publish_cpu_s.items() if k == 'serve' or k.startswith('worker ')) / max(o.published, 1):.2f} ms"),
+          for name, cpu in o.publish_cpu_s.items() if name.startswith("child ")),
+        ("ingest CPU per published frame, serve and its children (workers, estimator processes)",
+         f"{1e3 * sum(v for k, v in o.publish_cpu_s.items() if k == 'serve' or k.startswith('child ')) / max(o.published, 1):.2f} ms"),
         ("fleet: cores while publishing, CPU per frame", f"{o.fleet_publish_cpu_s / wall:.2f}, {fleet_ms:.2f} ms"),
         ("fleet share of the CPU used while publishing", f"{100 * o.fleet_publish_cpu_s / max(o.fleet_publish_cpu_s + o.publish_cpu_s.get('serve', 0), 1e-9):.0f} %"),
         ("CPU whole runs serve / fleet (s, start-up included)", f"{o.cpu_s.get('serve', 0):.1f} / {o.cpu_s.get('fleet', 0):.1f}"),
@@ -520,6 +533,8 @@ def main() -> int:
     parser.add_argument("--warmup", type=float, default=30.0, help="seconds at the start left out of the second latency figure")
     parser.add_argument("--keep", type=Path, default=None, metavar="DIR", help="keep the database and logs here")
     parser.add_argument("--ingest-workers", type=int, default=1, metavar="N", help="serve --ingest-workers N (default 1)")
+    parser.add_argument("--estimator-processes", type=int, default=0, metavar="P",
+                        help="ADHESION_ESTIMATOR_PROCESSES for serve: each worker's estimators in P child processes (default 0: its own thread)")
     parser.add_argument("--pin", action="store_true",
                         help="serve (router, API, its workers) on CPU 0 and the fleet on CPU 1: one worker's capacity on one core")
     parser.add_argument("--database", choices=("sqlite", "postgresql"), default="sqlite",
@@ -537,7 +552,8 @@ def main() -> int:
     best = None
     for n in counts:
         outcome = run_once(n, args.duration, keep=args.keep / str(n) if args.keep else None, drain_timeout_s=args.drain_timeout, warmup_s=args.warmup,
-                           ingest_workers=args.ingest_workers, database=args.database, pin=args.pin, channels=args.channels)
+                           ingest_workers=args.ingest_workers, database=args.database, pin=args.pin, channels=args.channels,
+                           estimator_processes=args.estimator_processes)
         report(outcome)
         if not outcome.holds:
             break

@@ -149,6 +149,9 @@ class _DataFailureSink:
     def flush(self, vehicle=None) -> int:  # type: ignore[no-untyped-def]
         return 0
 
+    def close(self) -> None:  # the service closes its sink when it stops
+        pass
+
     def forget(self, vehicle) -> None:  # type: ignore[no-untyped-def]
         pass
 

@@ -43,6 +43,9 @@ class _StuckSink:
         self.frames += len(frames)
         return BatchResult(accepted=len(frames))
 
+    def close(self) -> None:  # the service closes its sink when it stops
+        pass
+
     def flush(self, vehicle=None) -> int:  # type: ignore[no-untyped-def]
         return 0
 
