@@ -248,6 +248,22 @@ def test_a_vehicle_dropped_between_batches_gets_its_frames_in_order(either: Inge
     assert [r.time_ns for r in results[0].records if r.vehicle_id == gone[1]] == []  # a new state: its windows start again
 
 
+def _live(sink: IngestSink, seconds: list[list[Frame]]) -> IngestService:
+    """A running ingest service on ``sink`` (in-memory transport, batches of one second's frames),
+    once it has taken every frame of ``seconds`` (published all at once) or 120 s have passed."""
+    network = MemoryNetwork()
+    fleet = MemoryTransport(network)
+    service = IngestService(MemoryTransport(network), sink, batch_max=VEHICLES, batch_interval_s=0.05)
+    service.start()
+    for frames in seconds:
+        for f in frames:
+            fleet.publish(frame_key(f.fleet, f.vehicle_id), encode_frame(f))
+    deadline = time.monotonic() + 120
+    while service.metrics.frames_accepted < len(seconds) * VEHICLES and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return service
+
+
 def test_the_live_worker_hands_out_the_next_batch_before_storing_the_one_before(tmp_path: Path,
                                                                                 seconds_of_frames: list[list[Frame]]) -> None:
     sink = _sink(f"sqlite:///{tmp_path / 'adhesion.db'}", StreamProcesses(2, None, Calibrations()))
@@ -264,17 +280,8 @@ def test_the_live_worker_hands_out_the_next_batch_before_storing_the_one_before(
         return complete(pending)
 
     sink.begin, sink.complete = spy_begin, spy_complete  # type: ignore[method-assign]
-    network = MemoryNetwork()
-    fleet = MemoryTransport(network)
-    service = IngestService(MemoryTransport(network), sink, batch_max=VEHICLES, batch_interval_s=0.05)
-    service.start()
     seconds = seconds_of_frames[:12]
-    for frames in seconds:
-        for f in frames:
-            fleet.publish(frame_key(f.fleet, f.vehicle_id), encode_frame(f))
-    deadline = time.monotonic() + 120
-    while service.metrics.frames_accepted < len(seconds) * VEHICLES and time.monotonic() < deadline:
-        time.sleep(0.05)
+    service = _live(sink, seconds)
     pids = sink.streams.pids  # type: ignore[attr-defined]
     service.stop()  # closes the sink, and its children with it
     assert service.metrics.frames_accepted == len(seconds) * VEHICLES
@@ -310,17 +317,8 @@ def test_the_live_worker_retries_a_failed_batch_before_the_one_it_had_begun(tmp_
         abandon(pending)
 
     sink.abandon = spy_abandon  # type: ignore[method-assign]
-    network = MemoryNetwork()
-    fleet = MemoryTransport(network)
-    service = IngestService(MemoryTransport(network), sink, batch_max=VEHICLES, batch_interval_s=0.05)
-    service.start()
     seconds = seconds_of_frames[:12]
-    for frames in seconds:
-        for f in frames:
-            fleet.publish(frame_key(f.fleet, f.vehicle_id), encode_frame(f))
-    deadline = time.monotonic() + 120
-    while service.metrics.frames_accepted < len(seconds) * VEHICLES and time.monotonic() < deadline:
-        time.sleep(0.05)
+    service = _live(sink, seconds)
     late = sum(state.stream.counters.late for state in sink._vehicles.values())  # noqa: SLF001
     service.stop()
     assert commits["n"] > 4 and service.batch_retries == 1
