@@ -48,15 +48,18 @@ IDLE_POLL_S = 0.25  # longest wait for a first frame before the worker looks at 
 STOP_RETRY_S = 10.0  # when stopping, how long a failing batch is still retried before it is counted as failed
 
 
+@dataclass(slots=True)
 class _InFlight:
     """A decoded batch on its way through the sink (begun, or to be processed whole)."""
 
-    def __init__(self, batch: list[_Queued], started: float, decoded_at: float, frames: list[Frame], rejections: list[Rejection],
-                 received: dict[tuple[str, str, str, int], float]) -> None:
-        self.batch, self.started, self.decoded_at = batch, started, decoded_at
-        self.frames, self.rejections, self.received = frames, rejections, received
-        self.pending: PendingBatch | None = None
-        self.begin_error: BaseException | None = None
+    batch: list[_Queued]
+    started: float
+    decoded_at: float
+    frames: list[Frame]
+    rejections: list[Rejection]
+    received: dict[tuple[str, str, str, int], float]
+    pending: PendingBatch | None = None
+    begin_error: BaseException | None = None
 
 
 @dataclass(frozen=True, slots=True)

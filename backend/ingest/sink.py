@@ -18,6 +18,12 @@ the data. A frame the estimators cannot digest undoes that vehicle's claims only
 fails for a data reason is retried vehicle by vehicle (each in a savepoint), so only the vehicle
 at fault loses its frames, and the others keep their estimator state.
 
+The estimators run where the sink's :class:`~backend.ingest.streams.StreamHost` puts them: in
+this thread, or in child processes (``ADHESION_ESTIMATOR_PROCESSES``). A batch is then
+:meth:`IngestSink.begin`-ed (read, and handed to the estimators) and later
+:meth:`IngestSink.complete`-d (claimed and written), so that the live worker writes one batch
+while the next is estimated; :meth:`IngestSink.process` does both at once.
+
 A vehicle's estimator state that ran ahead of the database (its batch was undone) is dropped,
 but not its open pass as it was before the batch: that pass's estimates are stored already, so
 it is kept (:attr:`IngestSink._parked`) until the vehicle's state is made again (the pass goes

@@ -9,7 +9,9 @@ one Python thread cannot use a second core).
 
 A handle is what :meth:`StreamHost.new_stream` returns for one vehicle. The sink reads its
 ``health`` (:meth:`pending` / :meth:`persisted` of the flags to store) and its ``counters``
-(frames missing, restarts, late), and hands it back to :meth:`StreamHost.push_many`.
+(frames missing, restarts, late), and hands it back to :meth:`StreamHost.push_many`, or to
+:meth:`StreamHost.submit` and later :meth:`StreamHost.collect` where the work overlaps the
+caller's (``overlaps``: the live worker stores one batch while the next is estimated).
 """
 
 from __future__ import annotations

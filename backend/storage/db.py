@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import contextlib
 import sqlite3
 import threading
 import time
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 
 from sqlalchemy import Engine, create_engine, event
@@ -177,7 +176,7 @@ def begin_write(dbapi_connection: sqlite3.Connection, last_try: Callable[[], obj
             dbapi_connection.execute(f"PRAGMA busy_timeout={previous_ms}")
         except sqlite3.Error:
             if began:  # SQLAlchemy would see this begin fail with the transaction open
-                with contextlib.suppress(sqlite3.Error):
+                with suppress(sqlite3.Error):
                     dbapi_connection.rollback()
                 raise
             # otherwise an error is already on its way out: that is the one to report
