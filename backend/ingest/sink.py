@@ -53,8 +53,7 @@ from backend.ingest.streams import LocalStreams, PushOutcome, StreamHandle, Stre
 from backend.network.matching import MapMatcher
 from backend.pipeline.calibrations import Calibrations
 from backend.pipeline.passes import Pass, PassBuilder
-from backend.pipeline.sensor_health import VehicleHealthTracker
-from backend.pipeline.vehicle_stream import EstimateRecord, VehicleStream
+from backend.pipeline.vehicle_stream import EstimateRecord
 from backend.storage.db import read_session_factory
 from backend.storage.estimates_store import estimate_rows, insert_estimate_rows, store_passes
 from backend.storage.key_sets import key_join, key_params
@@ -63,8 +62,7 @@ from backend.storage.models import Vehicle, VehicleRejection
 from backend.storage.segment_index import SegmentIndex
 from backend.storage.vehicles_store import (CounterUpdate, add_counters, find_vehicle_pks, load_health, note_boots, plausible_seqs,
                                             refresh_frames_missing, refresh_frames_missing_many, vehicle_pk)
-from estimator.estimation.vehicle import EstimatorSpec, VehicleEstimators
-from estimator.vehicles import VEHICLE_CLASSES
+from estimator.estimation.vehicle import EstimatorSpec
 
 
 log = logging.getLogger(__name__)
@@ -219,12 +217,8 @@ class IngestSink:
         # waiting for their pass, continued by the vehicle's next state or stored by flush().
         self._parked: dict[tuple[str, str], tuple[int, PassBuilder]] = {}
         #: Where the vehicles' estimators run (default: here, in the caller's thread).
-        self.streams: StreamHost = streams if streams is not None else LocalStreams(self._make_stream)
+        self.streams: StreamHost = streams if streams is not None else LocalStreams(calibrations, specs, matcher, max_gap_s)
         self._pending: list[PendingBatch] = []  # begun, not completed yet, in the order begun
-
-    def _make_stream(self, fleet: str, vehicle_id: str, vehicle_class: str, health: VehicleHealthTracker) -> VehicleStream:
-        estimators = VehicleEstimators(VEHICLE_CLASSES[vehicle_class], self._calibrations.for_class(vehicle_class), self._specs)
-        return VehicleStream(fleet, vehicle_id, estimators, self._matcher, self._max_gap_s, health)
 
     def close(self) -> None:
         """Stop the estimator processes, if any (the sink takes no batch after this)."""

@@ -108,6 +108,7 @@ class _Child:
         self.ops: list[tuple] = []  # queued for its next message (in order: drops and makes before pushes)
         self.outstanding: deque[Ticket] = deque()  # sent, answers not read yet (the child answers in order)
         self.send_error: BaseException | None = None
+        self._stopping = False
         self._outbox: queue.SimpleQueue[list[tuple] | None] = queue.SimpleQueue()
         self._sender = threading.Thread(target=self._send_loop, name=f"estimators-send-{process.name}", daemon=True)
         self._sender.start()
@@ -116,7 +117,9 @@ class _Child:
         self._outbox.put(message)
 
     def ask_to_stop(self) -> None:
-        self._outbox.put(None)
+        if not self._stopping:
+            self._stopping = True
+            self._outbox.put(None)
 
     def _send_loop(self) -> None:
         while (message := self._outbox.get()) is not None:
@@ -327,8 +330,6 @@ def child_main(conn: Connection, matcher: MapMatcher | None, calibrations: Calib
     from backend.ingest.streams import LocalStreams, push_frames
     from backend.pipeline.estimators import production_specs
     from backend.pipeline.vehicle_stream import VehicleStream
-    from estimator.estimation.vehicle import VehicleEstimators
-    from estimator.vehicles import VEHICLE_CLASSES
 
     if threading.current_thread() is threading.main_thread():  # (a test runs the loop in a thread)
         # Ctrl-C in a terminal reaches the whole process group: the worker decides when its children stop.
@@ -336,13 +337,7 @@ def child_main(conn: Connection, matcher: MapMatcher | None, calibrations: Calib
     single_threaded_blas()
     collect_garbage_less_often()
     warm_up_estimators(calibrations)
-    specs = production_specs()
-
-    def make_stream(fleet: str, vehicle_id: str, vehicle_class: str, health: Any) -> VehicleStream:
-        estimators = VehicleEstimators(VEHICLE_CLASSES[vehicle_class], calibrations.for_class(vehicle_class), specs)
-        return VehicleStream(fleet, vehicle_id, estimators, matcher, max_gap_s, health)
-
-    host = LocalStreams(make_stream)
+    host = LocalStreams(calibrations, production_specs(), matcher, max_gap_s)
     streams: dict[Key, VehicleStream] = {}
     conn.send(("ready", os.getpid()))
     try:

@@ -16,12 +16,16 @@ caller's (``overlaps``: the live worker stores one batch while the next is estim
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any, Protocol
 
 from backend.codec import Frame
+from backend.network.matching import MapMatcher
+from backend.pipeline.calibrations import Calibrations
 from backend.pipeline.sensor_health import FleetHealthReference, VehicleHealthTracker
 from backend.pipeline.vehicle_stream import EstimateRecord, StreamCounters, VehicleStream
+from estimator.estimation.vehicle import EstimatorSpec, VehicleEstimators
+from estimator.vehicles import VEHICLE_CLASSES
 
 #: Per frame of one vehicle's push, the estimates it completed; or why the vehicle's push failed.
 PushOutcome = list[list[EstimateRecord]] | BaseException
@@ -78,16 +82,29 @@ class StreamHost(Protocol):
 
 
 class LocalStreams:
-    """Streams in this process: each vehicle's frames pushed one after another, in the caller's thread."""
+    """Streams in this process: each vehicle's frames pushed one after another, in the caller's thread.
 
-    def __init__(self, make_stream: Callable[[str, str, str, VehicleHealthTracker], VehicleStream]) -> None:
-        self._make_stream = make_stream
+    Parameters
+    ----------
+    calibrations : Calibrations
+    specs : tuple of EstimatorSpec
+        The estimators every vehicle runs.
+    matcher : MapMatcher or None
+        The network the streams place estimates on.
+    max_gap_s : float
+        Longest gap a stream bridges (``VehicleStream.max_gap_s``).
+    """
+
+    def __init__(self, calibrations: Calibrations, specs: tuple[EstimatorSpec, ...], matcher: MapMatcher | None,
+                 max_gap_s: float = 2.0) -> None:
+        self._calibrations, self._specs, self._matcher, self._max_gap_s = calibrations, specs, matcher, max_gap_s
         self._fleet_health = FleetHealthReference()  # sensor health: what is normal over the fleet
 
     def new_stream(self, fleet: str, vehicle_id: str, vehicle_class: str, health_flags: Mapping[str, Any]) -> VehicleStream:
         health = VehicleHealthTracker(vehicle_class, (fleet, vehicle_id), self._fleet_health)
         health.restore(health_flags)  # a restarted worker keeps the flags it had
-        return self._make_stream(fleet, vehicle_id, vehicle_class, health)
+        estimators = VehicleEstimators(VEHICLE_CLASSES[vehicle_class], self._calibrations.for_class(vehicle_class), self._specs)
+        return VehicleStream(fleet, vehicle_id, estimators, self._matcher, self._max_gap_s, health)
 
     def push_many(self, work: Sequence[tuple[StreamHandle, Sequence[Frame]]]) -> list[PushOutcome]:
         return [push_frames(stream, frames) for stream, frames in work]  # type: ignore[arg-type]
