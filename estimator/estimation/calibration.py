@@ -10,6 +10,7 @@ calibration never saw. Outside the speed range the estimator abstains.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -54,11 +55,17 @@ class CalibrationTable:
         object.__setattr__(self, "speed_mps", s)
         object.__setattr__(self, "mu", m)
         object.__setattr__(self, "statistic", v)
-        object.__setattr__(self, "_log_statistic", np.log(v))  # row() runs every second per vehicle
-        # lookup() runs every second per vehicle and estimator: its constant parts, once
+        object.__setattr__(self, "_log_statistic", np.log(v))  # for row()
+        # lookup() runs every second per vehicle and estimator, on Python floats: ln statistic per
+        # speed row and the slopes between rows, columns in order of increasing statistic, and ln μ
         increasing = bool(v[0, -1] > v[0, 0])
+        order = slice(None) if increasing else slice(None, None, -1)
+        logs = np.log(v)[:, order]
         object.__setattr__(self, "_increasing", increasing)
-        object.__setattr__(self, "_log_mu", np.log(m) if increasing else np.log(m)[::-1])
+        object.__setattr__(self, "_logs", [row.tolist() for row in logs])
+        object.__setattr__(self, "_slopes", [((logs[j + 1] - logs[j]) / (s[j + 1] - s[j])).tolist() for j in range(s.size - 1)])
+        object.__setattr__(self, "_speeds", s.tolist())
+        object.__setattr__(self, "_log_mu", np.log(m)[order].tolist())
 
     @property
     def increasing(self) -> bool:
@@ -86,16 +93,36 @@ class CalibrationTable:
         return np.exp(slope * (x - speeds[j]) + logs[j])
 
     def lookup(self, statistic: float, speed_mps: float) -> Lookup:
-        """μ for a measured statistic at a speed."""
+        """μ for a measured statistic at a speed.
+
+        ln statistic is interpolated linearly in speed column by column (``np.interp`` over the
+        speed rows, ends held), then ln μ linearly in that row's ln statistic (``np.interp``,
+        clamped at the ends, which marks the value extrapolated). This runs per estimator and
+        second for every vehicle, so it is written on Python floats: numpy's arithmetic for one
+        point, bit for bit (tested against the two ``np.interp``), without its ~15 calls of set-up.
+        """
         if not (math.isfinite(statistic) and statistic > 0):
             return Lookup(math.nan, False)
-        row = np.log(self.row(speed_mps))
-        log_mu = self._log_mu  # type: ignore[attr-defined]
+        speed = float(speed_mps)
+        if math.isnan(speed):
+            return Lookup(math.nan, False)
         x = math.log(statistic)
-        if not self._increasing:  # type: ignore[attr-defined]
-            row = row[::-1]
+        row, log_mu = self._row_logs(speed), self._log_mu  # type: ignore[attr-defined]
         extrapolated = x < row[0] or x > row[-1]
-        return Lookup(float(np.exp(np.interp(x, row, log_mu))), bool(extrapolated))
+        return Lookup(float(np.exp(_interp(x, row, log_mu))), extrapolated)
+
+    def _row_logs(self, speed: float) -> list[float]:
+        """ln statistic at a speed that is not NaN, by increasing statistic (each column as ``np.interp`` over the speed rows gives it)."""
+        speeds, logs = self._speeds, self._logs  # type: ignore[attr-defined]
+        if len(speeds) == 1 or not speed > speeds[0]:
+            return logs[0]  # type: ignore[no-any-return]
+        if not speed < speeds[-1]:
+            return logs[-1]  # type: ignore[no-any-return]
+        j = bisect.bisect_right(speeds, speed) - 1
+        if speeds[j] == speed:
+            return logs[j]  # type: ignore[no-any-return]
+        d = speed - speeds[j]
+        return [slope * d + y for slope, y in zip(self._slopes[j], logs[j])]  # type: ignore[attr-defined]
 
     def to_json(self) -> dict[str, Any]:
         return {"speed_mps": self.speed_mps.tolist(), "mu": self.mu.tolist(), "statistic": self.statistic.tolist()}
@@ -106,3 +133,18 @@ class CalibrationTable:
             return cls(np.array(data["speed_mps"]), np.array(data["mu"]), np.array(data["statistic"]))
         except (KeyError, TypeError, ValueError) as exc:
             raise CalibrationError(f"malformed calibration table: {exc}") from None
+
+
+def _interp(x: float, xp: list[float], fp: list[float]) -> float:
+    """``np.interp(x, xp, fp)`` for one finite ``x`` and increasing, finite ``xp``, with numpy's
+    arithmetic (numpy/_core/src/multiarray/compiled_base.c): ends held, a knot's value as is,
+    else the slope from the knots either side."""
+    if x < xp[0]:
+        return fp[0]
+    if x > xp[-1]:
+        return fp[-1]
+    j = bisect.bisect_right(xp, x) - 1
+    if j == len(xp) - 1 or xp[j] == x:
+        return fp[j]
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    return slope * (x - xp[j]) + fp[j]

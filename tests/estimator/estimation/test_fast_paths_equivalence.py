@@ -246,6 +246,41 @@ def test_a_calibration_row_is_bit_identical_to_interpolating_each_column() -> No
         np.testing.assert_array_equal(table.row(x), expected)
 
 
+
+def _numpy_lookup(table: CalibrationTable, statistic: float, speed_mps: float) -> tuple[float, bool]:
+    """CalibrationTable.lookup as its docstring says, in numpy: ln statistic by np.interp over speed, column by column, then ln μ by np.interp."""
+    if not (math.isfinite(statistic) and statistic > 0) or math.isnan(speed_mps):
+        return math.nan, False
+    logs = np.log(table.statistic)
+    row = np.array([np.interp(speed_mps, table.speed_mps, logs[:, j]) for j in range(table.mu.size)])
+    log_mu = np.log(table.mu)
+    if not table.increasing:
+        row, log_mu = row[::-1], log_mu[::-1]
+    x = math.log(statistic)
+    return float(np.exp(np.interp(x, row, log_mu))), bool(x < row[0] or x > row[-1])
+
+
+@pytest.mark.parametrize("increasing", [True, False])
+def test_a_calibration_lookup_is_bit_identical_to_numpy(increasing: bool) -> None:
+    """Speeds between, on and beyond the rows (and NaN); statistics inside, on the knots, beyond and invalid."""
+    rng = np.random.default_rng(7 + increasing)
+    speeds = np.array([16.7, 27.8, 38.9, 50.0, 55.6])
+    mu = np.array([0.025, 0.038, 0.05, 0.072, 0.09, 0.15, 0.3, 0.56])
+    for _ in range(20):
+        statistic = np.sort(10.0 ** rng.uniform(-3, 3, (speeds.size, mu.size)), axis=1)
+        table = CalibrationTable(speeds, mu, statistic if increasing else statistic[:, ::-1])
+        for v in [*rng.uniform(10.0, 65.0, 30), *speeds, 0.0, 1e9, math.nan]:
+            row = table.row(v)
+            knots = [*row, *row * (1 + 1e-15), *row * (1 - 1e-15)] if math.isfinite(row[0]) else []
+            span = np.log(row[np.isfinite(row)]) if math.isfinite(row[0]) else np.array([0.0, 1.0])
+            inside = np.exp(rng.uniform(span.min() - 1.0, span.max() + 1.0, 40))
+            for x in [*inside, *knots, 0.0, -1.0, math.inf, math.nan]:
+                found = table.lookup(float(x), float(v))
+                mu_ref, extrapolated_ref = _numpy_lookup(table, float(x), float(v))
+                assert found.extrapolated is extrapolated_ref
+                assert found.mu == mu_ref or (math.isnan(found.mu) and math.isnan(mu_ref)), (x, v)
+
+
 def _numpy_band_periodogram(x: np.ndarray, rate_hz: float) -> np.ndarray:
     """The numpy expression the compiled periodogram replaces (segments of 8 samples or more)."""
     from scipy import fft
