@@ -45,7 +45,10 @@ class SampleBlock:
     speed_mps: float
     channels: Mapping[str, FloatArray]
     n_samples: int = field(init=False)
-    #: Channel means computed so far (several estimators need the same yaw-rate means).
+    #: Every channel's float64 sum, all computed at the first ask (several estimators need the
+    #: same yaw-rate sums and means).
+    _sums: dict[str, float] = field(init=False, repr=False, compare=False, default_factory=dict)
+    #: Channel means computed so far (those of float64 channels with the sums).
     _means: dict[str, float] = field(init=False, repr=False, compare=False, default_factory=dict)
     #: Results that estimators of the same vehicle share for this block (see :meth:`memo`).
     _memo: dict[object, object] = field(init=False, repr=False, compare=False, default_factory=dict)
@@ -60,8 +63,37 @@ class SampleBlock:
         """``float(np.mean(channels[name]))``, computed once per block and channel."""
         value = self._means.get(name)
         if value is None:
-            value = self._means[name] = array_mean(self.channels[name])
+            if not self._sums:
+                self._sum_all()
+            value = self._means.get(name)
+            if value is None:  # not float64: np.mean's own accumulation
+                value = self._means[name] = array_mean(self.channels[name])
         return value
+
+    def sum(self, name: str) -> float:
+        """``float(np.add.reduce(channels[name], dtype=np.float64))``, computed once per block and channel."""
+        if not self._sums:
+            self._sum_all()
+        value = self._sums.get(name)
+        return float(np.add.reduce(self.channels[name], dtype=np.float64)) if value is None else value
+
+    def _sum_all(self) -> None:
+        """Every channel's sum, and the float64 channels' means (``np.mean``: the sum over the count).
+
+        Where all channels are float64, in one reduction over the stacked rows: a row's sum in
+        ``np.add.reduce(rows, axis=1)`` is ``np.add.reduce(row)``, bit for bit (numpy's pairwise
+        sum along the contiguous samples either way; tested). One call instead of one per gyro
+        and estimator.
+        """
+        values = list(self.channels.values())
+        if not (values and self.n_samples):
+            return
+        if all(v.dtype == np.float64 and v.ndim == 1 for v in values):
+            self._sums.update(zip(self.channels, np.add.reduce(np.array(values), axis=1).tolist(), strict=True))
+            n = self.n_samples
+            self._means.update((name, total / n) for name, total in self._sums.items())
+        else:
+            self._sums.update((name, float(np.add.reduce(v, dtype=np.float64))) for name, v in self.channels.items())
 
     @property
     def memo(self) -> dict[object, object]:
@@ -71,8 +103,9 @@ class SampleBlock:
         return self._memo
 
     def forget(self) -> None:
-        """Drop the channel means and the :attr:`memo` (a block fed again, as the benches and tests
+        """Drop the channel sums and means and the :attr:`memo` (a block fed again, as the benches and tests
         do, is then computed again: only the estimators of one push share them)."""
+        self._sums.clear()
         self._means.clear()
         self._memo.clear()
 

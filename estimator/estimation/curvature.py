@@ -25,8 +25,6 @@ from __future__ import annotations
 import math
 from collections import deque
 
-import numpy as np
-
 from estimator.estimation.base import SampleBlock
 
 #: Yaw gyros averaged for the curvature (all see the curve's V κ; biases independent).
@@ -49,7 +47,7 @@ def block_curvature(block: SampleBlock) -> float:
     """
     if not (block.n_samples and block.speed_mps > 0):
         return math.nan
-    sums = [float(np.add.reduce(block.channels[c], dtype=np.float64)) for c in YAW_GYROS if c in block.channels]
+    sums = [block.sum(c) for c in YAW_GYROS if c in block.channels]
     if not sums:
         return math.nan
     return sum(sums) / (len(sums) * block.n_samples) / float(block.speed_mps)  # mean of the gyros' means

@@ -81,3 +81,27 @@ def test_bad_tables_are_refused(values) -> None:
 def test_decreasing_statistic_is_supported() -> None:
     table = CalibrationTable(np.array([50.0]), np.array([0.04, 0.4]), np.array([[0.8, 0.2]]))
     assert table.lookup(0.4, 50.0).mu == pytest.approx(math.exp(np.interp(math.log(0.4), [math.log(0.2), math.log(0.8)], [math.log(0.4), math.log(0.04)])))
+
+
+@pytest.mark.parametrize("layout", ["stacked float64", "separate float64", "float32", "mixed"])
+def test_block_channel_sums_and_means_are_numpys_bit_for_bit(layout: str) -> None:
+    """SampleBlock.sum / .mean against np.add.reduce(…, dtype=float64) and np.mean, per channel."""
+    rng = np.random.default_rng(len(layout))
+    names = ("w1.ay", "w1.wz", "b1.ay", "b1.wz", "b2.wz", "c.wz")
+    for _ in range(100):
+        n = int(rng.integers(1, 400))
+        rows = rng.normal(size=(len(names), n)) * 10.0 ** rng.uniform(-6, 2, (len(names), 1)) + rng.normal(size=(len(names), 1))
+        channels = {
+            "stacked float64": dict(zip(names, rows)),
+            "separate float64": {k: row.copy() for k, row in zip(names, rows)},
+            "float32": {k: row.astype(np.float32) for k, row in zip(names, rows)},
+            "mixed": {k: row.astype(np.float32) if i % 2 else row.copy() for i, (k, row) in enumerate(zip(names, rows))},
+        }[layout]
+        block = SampleBlock(0.0, 200.0, 30.0, channels)
+        asked = list(names)
+        rng.shuffle(asked)
+        for k in asked:  # in any order, means before sums or after
+            assert block.mean(k) == float(np.mean(channels[k]))
+            assert block.sum(k) == float(np.add.reduce(channels[k], dtype=np.float64))
+        block.forget()
+        assert block.sum(names[0]) == float(np.add.reduce(channels[names[0]], dtype=np.float64))
