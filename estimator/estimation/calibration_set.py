@@ -8,6 +8,7 @@ to exactly the tables that produced them and reprocessed after a recalibration.
 from __future__ import annotations
 
 import bisect
+import functools
 import hashlib
 import json
 import math
@@ -216,8 +217,10 @@ class CalibrationSet:
     notes: tuple[str, ...] = field(default_factory=tuple)  # e.g. estimators left uncalibrated, and why
     source: str = ""
 
-    @property
+    @functools.cached_property
     def calibration_id(self) -> str:
+        """``<class>-<12 hex digits>``: a SHA-256 of the tables. Computed once (a set's tables are
+        not changed after it is made): every vehicle's estimators ask for it when they start."""
         body = json.dumps({k: v.to_json() for k, v in sorted(self.estimators.items())}, sort_keys=True)
         return f"{self.vehicle_class}-{hashlib.sha256(body.encode()).hexdigest()[:12]}"
 

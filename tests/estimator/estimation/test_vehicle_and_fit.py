@@ -87,6 +87,17 @@ def calibrated_set() -> CalibrationSet:
     return CalibrationSet("mbv1", fitted, source="test")
 
 
+def test_calibration_id_is_the_tables_digest_computed_once() -> None:
+    """The id every vehicle's estimators read when they start: the SHA-256 of the tables, kept."""
+    import hashlib
+    import json
+
+    calibration = calibrated_set()
+    body = json.dumps({k: v.to_json() for k, v in sorted(calibration.estimators.items())}, sort_keys=True)
+    assert calibration.calibration_id == f"mbv1-{hashlib.sha256(body.encode()).hexdigest()[:12]}"
+    assert calibration.calibration_id is calibration.calibration_id  # kept, not computed again
+
+
 def test_calibration_set_round_trip_and_id() -> None:
     calibration = calibrated_set()
     again = CalibrationSet.from_json(calibration.to_json())
