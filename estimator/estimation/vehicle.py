@@ -195,25 +195,25 @@ class VehicleEstimators:
         ``shortest`` seconds just before and just after ``when``, and do not overlap. Where their
         fused ln μ differ by more than :data:`STEP_SIGMAS` of their combined σ, a step lies
         between them, and a window centred at ``when`` mixes both sides (at a patch edge, by
-        up to half). The centred shortest windows' own fused value says which side holds more of
-        it, and so on which side of the step ``when`` lies: that side's windows describe the rail
-        at ``when``; the centred ones are replaced by them. On uniform rail (no significant
-        step) nothing changes. Both sides are known when ``when`` is fused when the longest
-        window is at least twice the shortest (the shortest windows' latest centre is then
-        ``when + h`` or later); otherwise the rule is off. docs/estimators/fusion.md, "One side
-        of a step".
+        up to half). The step is where the shortest windows' fused ln μ, second by second from
+        ``when − h`` to ``when + h``, first crosses halfway between the two sides (linear between
+        seconds): a window centred on a step holds as much of each side. ``when`` at or after it
+        takes the after side's windows, before it the before side's; they describe the rail at
+        ``when``, and replace the centred ones. On uniform rail (no significant step) nothing
+        changes. Every second asked for is known when ``when`` is fused when the longest window
+        is at least twice the shortest (the shortest windows' latest centre is then ``when + h``
+        or later); otherwise the rule is off. docs/estimators/fusion.md, "One side of a step".
         """
         h = 0.5 * self._shortest
         if not self._shortest <= self._lag:
             return out
         (left, s_left), (right, s_right) = self._short_fused(when, -h, short), self._short_fused(when, h, short)
-        centre = fuse(when, {name: out[name] for name in self._short})
-        if not (math.isfinite(left) and math.isfinite(right) and math.isfinite(s_left) and math.isfinite(s_right) and centre.mu > 0):
+        if not (math.isfinite(left) and math.isfinite(right) and math.isfinite(s_left) and math.isfinite(s_right)):
             return out
         if (right - left) ** 2 <= STEP_SIGMAS**2 * (s_left**2 + s_right**2):
             return out
-        c = math.log(centre.mu)
-        side = when + h if abs(c - right) < abs(c - left) else when - h
+        step = _crossing(left, right, [(offset, self._short_fused(when, offset, short)[0]) for offset in _offsets(h)])
+        side = when + h if step <= 0.0 else when - h
         return out | {name: self._contribution(name, side) for name in self._short}
 
     def _short_fused(self, when: float, offset: float, cache: dict[float, tuple[float, float]]) -> tuple[float, float]:
@@ -256,3 +256,25 @@ class VehicleEstimators:
             nearest = history.nearest(when)
             out[name] = nearest if nearest is not None and abs(nearest.time_s - when) <= MATCH_TOLERANCE_S else None
         return out
+
+
+
+def _offsets(h: float) -> list[float]:
+    """``−h, −h + 1, …, h`` [s]: the shortest windows' centres, one a second, around a fused second."""
+    return [-h + k for k in range(int(round(2.0 * h)) + 1)]
+
+
+def _crossing(left: float, right: float, values: list[tuple[float, float]]) -> float:
+    """Where ``values`` ((offset, ln μ), the first at ``left``, the last at ``right``) first reach
+    halfway from ``left`` to ``right``, linear between neighbours; NaN values are passed over."""
+    half = 0.5 * (left + right)
+    falling = right < left
+    previous = values[0]
+    for offset, value in values[1:]:
+        if not math.isfinite(value):
+            continue
+        if (value <= half) if falling else (value >= half):
+            o0, v0 = previous
+            return o0 + (offset - o0) * (half - v0) / (value - v0) if value != v0 else offset
+        previous = (offset, value)
+    return values[-1][0]

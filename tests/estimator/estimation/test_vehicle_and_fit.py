@@ -261,6 +261,32 @@ def test_at_a_step_the_short_windows_on_the_side_of_the_fused_second_are_used() 
     assert fused[29.0].mu == pytest.approx(before.mu, rel=1e-9)
 
 
+def test_the_side_is_decided_at_the_fused_second_itself_not_half_a_second_before() -> None:
+    # 5 s windows end on whole seconds, so they are centred on half seconds: none at 30 s. μ
+    # 0.4 → 0.04 at 30 s; the 5 s windows centred at 29.5 and 30.5 s hold 2 and 3 s of the low
+    # side, and cross halfway (2.5 s of each) at 30 s: 30 s is on the step, and takes the after
+    # side (its window 30–35 s: 0.04). The window nearest 30 s, 29.5 s, is on the dry side of
+    # halfway: deciding by it (ties keep the earlier) took the before side, the rail up to 30 s.
+    table = CalibrationTable(np.array([40.0]), np.array([0.04, 0.4]), np.array([[1.0, 2.0]]))
+    calibration = CalibrationSet("mbv1", {"fast": EstimatorCalibration(table, 0.3, 100), "slow": EstimatorCalibration(table, 0.1, 100)})
+    specs_ = (EstimatorSpec("fast", lambda v, t: WindowMeanEstimator(v, t, 5), 5.0),
+              EstimatorSpec("slow", lambda v, t: WindowMeanEstimator(v, t, 10), 10.0))
+    vehicle = VehicleEstimators(VEHICLE_CLASSES["mbv1"], calibration, specs_)
+    mu = [0.4] * 30 + [0.04] * 30
+    fused = {f.time_s: f for k, m in enumerate(mu) for f in vehicle.push(SampleBlock(float(k), 100.0, 40.0, {"mu": np.full(100, m)}))}
+    slow = Contribution(math.sqrt(0.4 * 0.04), 1.0, math.hypot(0.1, math.log(0.4 / 0.04)))  # 25–35 s, widened by the step
+    after = fuse(30.0, {"fast": Contribution(0.04, 1.0, 0.3), "slow": slow})
+    before = fuse(30.0, {"fast": Contribution(0.4, 1.0, 0.3), "slow": slow})
+    assert fused[30.0].mu == pytest.approx(after.mu, rel=1e-9) and after.mu < before.mu
+    assert fused[30.0].per_estimator["fast"] == pytest.approx(0.4**0.6 * 0.04**0.4)  # its own: the nearest, 29.5 s
+    # a second either side both rules agree; the 10 s window's halves differ by 4 of 5 s there
+    widened = math.hypot(0.1, 0.8 * math.log(0.4 / 0.04))
+    assert fused[29.0].mu == pytest.approx(
+        fuse(29.0, {"fast": Contribution(0.4, 1.0, 0.3), "slow": Contribution(0.4**0.6 * 0.04**0.4, 1.0, widened)}).mu, rel=1e-9)
+    assert fused[31.0].mu == pytest.approx(
+        fuse(31.0, {"fast": Contribution(0.04, 1.0, 0.3), "slow": Contribution(0.4**0.4 * 0.04**0.6, 1.0, widened)}).mu, rel=1e-9)
+
+
 def test_a_change_within_the_noise_keeps_the_centred_windows() -> None:
     # 0.4 → 0.3: the halves differ by ln(4/3) = 0.29 < 0.85, no step: the centred values are fused
     fused = _step_vehicle(0.4, 0.3)
