@@ -232,11 +232,11 @@ def test_a_long_window_across_a_change_of_mu_is_trusted_less() -> None:
         assert fused[when].mu == pytest.approx(same.mu, rel=1e-12) and fused[when].confidence == pytest.approx(same.confidence)
 
 
-def _step_vehicle(before: float, after: float) -> dict[float, object]:
-    """A 4 s and a 10 s window estimator over μ ``before`` until 30 s, ``after`` from then on; fused by time."""
+def _step_vehicle(before: float, after: float, fast_s: int = 4) -> dict[float, object]:
+    """A ``fast_s`` and a 10 s window estimator over μ ``before`` until 30 s, ``after`` from then on; fused by time."""
     table = CalibrationTable(np.array([40.0]), np.array([0.04, 0.4]), np.array([[1.0, 2.0]]))
     calibration = CalibrationSet("mbv1", {"fast": EstimatorCalibration(table, 0.3, 100), "slow": EstimatorCalibration(table, 0.1, 100)})
-    specs_ = (EstimatorSpec("fast", lambda v, t: WindowMeanEstimator(v, t, 4), 4.0),
+    specs_ = (EstimatorSpec("fast", lambda v, t: WindowMeanEstimator(v, t, fast_s), float(fast_s)),
               EstimatorSpec("slow", lambda v, t: WindowMeanEstimator(v, t, 10), 10.0))
     vehicle = VehicleEstimators(VEHICLE_CLASSES["mbv1"], calibration, specs_)
     mu = [before] * 30 + [after] * 30
@@ -267,13 +267,7 @@ def test_the_side_is_decided_at_the_fused_second_itself_not_half_a_second_before
     # side, and cross halfway (2.5 s of each) at 30 s: 30 s is on the step, and takes the after
     # side (its window 30–35 s: 0.04). The window nearest 30 s, 29.5 s, is on the dry side of
     # halfway: deciding by it (ties keep the earlier) took the before side, the rail up to 30 s.
-    table = CalibrationTable(np.array([40.0]), np.array([0.04, 0.4]), np.array([[1.0, 2.0]]))
-    calibration = CalibrationSet("mbv1", {"fast": EstimatorCalibration(table, 0.3, 100), "slow": EstimatorCalibration(table, 0.1, 100)})
-    specs_ = (EstimatorSpec("fast", lambda v, t: WindowMeanEstimator(v, t, 5), 5.0),
-              EstimatorSpec("slow", lambda v, t: WindowMeanEstimator(v, t, 10), 10.0))
-    vehicle = VehicleEstimators(VEHICLE_CLASSES["mbv1"], calibration, specs_)
-    mu = [0.4] * 30 + [0.04] * 30
-    fused = {f.time_s: f for k, m in enumerate(mu) for f in vehicle.push(SampleBlock(float(k), 100.0, 40.0, {"mu": np.full(100, m)}))}
+    fused = _step_vehicle(0.4, 0.04, fast_s=5)
     slow = Contribution(math.sqrt(0.4 * 0.04), 1.0, math.hypot(0.1, math.log(0.4 / 0.04)))  # 25–35 s, widened by the step
     after = fuse(30.0, {"fast": Contribution(0.04, 1.0, 0.3), "slow": slow})
     before = fuse(30.0, {"fast": Contribution(0.4, 1.0, 0.3), "slow": slow})
