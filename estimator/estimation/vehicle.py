@@ -258,7 +258,6 @@ class VehicleEstimators:
         return out
 
 
-
 def _offsets(h: float) -> list[float]:
     """``−h, −h + 1, …, h`` [s]: the shortest windows' centres, one a second, around a fused second."""
     return [-h + k for k in range(int(round(2.0 * h)) + 1)]

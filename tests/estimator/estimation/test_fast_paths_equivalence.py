@@ -246,7 +246,6 @@ def test_a_calibration_row_is_bit_identical_to_interpolating_each_column() -> No
         np.testing.assert_array_equal(table.row(x), expected)
 
 
-
 def _numpy_lookup(table: CalibrationTable, statistic: float, speed_mps: float) -> tuple[float, bool]:
     """CalibrationTable.lookup as its docstring says, in numpy: ln statistic by np.interp over speed, column by column, then ln μ by np.interp."""
     if not (math.isfinite(statistic) and statistic > 0) or math.isnan(speed_mps):
