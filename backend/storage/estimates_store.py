@@ -119,7 +119,8 @@ def store_passes(session: Session, passes: Sequence[tuple[int, Pass]], zone: Zon
                           "k_direction": p.direction, "v_pass": pass_id})
         else:
             estimates.extend(_estimate_row(r, pk, p.segment_id, pass_id) for r in valid)
-        increments.add_pass(p.segment_id, p.direction, [_utc(r.time_ns).astimezone(zone) for r in valid], [r.mu for r in valid])
+        increments.add_pass(p.segment_id, p.direction, [_utc(r.time_ns).astimezone(zone) for r in valid], [r.mu for r in valid],
+                            pk, (row["local_day"], _utc(p.left_ns).astimezone(zone).date()))
     if links:
         session.execute(_LINK, links)
     insert_estimate_rows(session, estimates)

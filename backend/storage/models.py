@@ -237,6 +237,9 @@ class SegmentDayRollup(Base):
     observed_hours: Mapped[int] = mapped_column(Integer, server_default="0")
     #: Each observed local hour's counts, minimum and μ histogram (backend.storage.hour_stats).
     hour_stats: Mapped[bytes | None] = mapped_column(LargeBinary)
+    #: The vehicles ``n_vehicles`` counts (backend.storage.rollup_writes.encode_vehicles); NULL:
+    #: not known, recounted from the passes when a batch next adds to the row.
+    vehicle_pks: Mapped[bytes | None] = mapped_column(LargeBinary)
 
     __table_args__ = (
         CheckConstraint("direction IN ('increasing', 'decreasing', 'both')", name="ck_rollup_day_direction"),

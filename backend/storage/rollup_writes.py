@@ -10,6 +10,15 @@ its keys (a fixed number per batch, whatever its size). The result is the same a
 passes one by one: the rows hold sums, counts, minima and histograms, and the derived fields
 (p10, median, vehicles, low hours) are recomputed from the merged rows.
 
+``n_vehicles`` counts the distinct vehicles of the passes on the segment that local day (a pass
+is on every day from the one it entered to the one it left). The row keeps that set
+(``vehicle_pks``) and a batch adds its passes' vehicles to it, so the work per batch does not
+grow with the day's traffic. A row whose set is not known (NULL: new, written by a backfill,
+or older than the column) is recounted from the passes table, once. A pass that is also on a
+day where it has no estimate (it crossed midnight) does not add to that day's row in this
+batch, so it sets that row's set to NULL: the row's next update recounts it, as every update
+did before the set was kept.
+
 On PostgreSQL the rows are locked (``SELECT … ORDER BY key FOR UPDATE``, in key order, so two
 workers adding to the same segments queue instead of deadlocking) before they are changed.
 """
@@ -19,7 +28,7 @@ from __future__ import annotations
 import datetime as dt
 import math
 from collections import defaultdict
-from collections.abc import Sequence
+from collections.abc import Collection, Iterable, Sequence
 from dataclasses import dataclass, field
 from zoneinfo import ZoneInfo
 
@@ -59,13 +68,23 @@ class RollupIncrements:
 
     hours: dict[HourKey, Increment] = field(default_factory=lambda: defaultdict(Increment))
     days: dict[DayKey, Increment] = field(default_factory=lambda: defaultdict(Increment))
+    #: The vehicles each day key's passes add (every local day from a pass's entry to its exit).
+    vehicles: dict[DayKey, set[int]] = field(default_factory=lambda: defaultdict(set))
 
-    def add_pass(self, segment_id: str, direction: str, local_times: Sequence[dt.datetime], mus: Sequence[float]) -> None:
+    def add_pass(self, segment_id: str, direction: str, local_times: Sequence[dt.datetime], mus: Sequence[float],
+                 vehicle_pk: int | None = None, days_on: tuple[dt.date, dt.date] | None = None) -> None:
         """One pass's valid estimates (local time and μ each, in time order).
 
         A pass counts once in the hour and the day it entered (interfaces.md §3), and its
-        estimates in the hours and days they fall in.
+        estimates in the hours and days they fall in. ``vehicle_pk`` and ``days_on`` (the local
+        days it entered and left) say whose pass it is and on which days it counts as a vehicle.
         """
+        if vehicle_pk is not None and days_on is not None:
+            day, last = days_on
+            while day <= last:
+                self.vehicles[(segment_id, day, direction)].add(vehicle_pk)
+                self.vehicles[(segment_id, day, "both")].add(vehicle_pk)
+                day += _DAY_SPAN
         by_hour: dict[tuple[dt.date, int], list[float]] = defaultdict(list)
         for local, mu in zip(local_times, mus):
             by_hour[(local.date(), local.hour)].append(mu)
@@ -87,7 +106,7 @@ def write(session: Session, increments: RollupIncrements, low_threshold: float, 
     """
     if not increments.days:
         return
-    cumulative = _add_days(session, increments.days, increments.hours, low_threshold, zone, now)
+    cumulative = _add_days(session, increments.days, increments.hours, increments.vehicles, low_threshold, zone, now)
     _add_running_sums(session, cumulative, low_threshold)
 
 
@@ -107,7 +126,7 @@ class _Statements:
         # two workers lock the rows they share in the same order and cannot wait on each other.
         order = [k.collate("C") if postgres and isinstance(k.type, String) else k for k in key_columns]
         days = (select(c.segment_id, c.local_day, c.direction, c.n_obs, c.n_passes, c.mu_min, c.mu_p10, c.low_hours,
-                       c.mu_hist, c.hour_stats)
+                       c.mu_hist, c.hour_stats, c.vehicle_pks)
                 .select_from(key_join(dialect, _DAY, key_columns, _DAY_KINDS)).order_by(*order))
         self.days = days.with_for_update(of=_DAY) if postgres else days
         # The passes of a segment × local day; the bounds on entered_at (its local day of entry
@@ -143,8 +162,30 @@ _DAY_UPDATE = (
     .values(n_obs=bindparam("v_n_obs"), n_passes=bindparam("v_n_passes"), n_vehicles=bindparam("v_n_vehicles"),
             mu_min=bindparam("v_mu_min"), mu_p10=bindparam("v_mu_p10"), mu_median=bindparam("v_mu_median"),
             low_hours=bindparam("v_low_hours"), mu_hist=bindparam("v_mu_hist"), updated_at=bindparam("v_updated_at"),
-            observed_hours=bindparam("v_observed_hours"), hour_stats=bindparam("v_hour_stats"))
+            observed_hours=bindparam("v_observed_hours"), hour_stats=bindparam("v_hour_stats"),
+            vehicle_pks=bindparam("v_vehicle_pks"))
 )
+#: A day row whose vehicles a batch could not add (see the module docstring): recounted at its next update.
+_DAY_FORGET_VEHICLES = (
+    update(_DAY)
+    .where(_DAY.c.segment_id == bindparam("k_segment"), _DAY.c.local_day == bindparam("k_day"), _DAY.c.direction == bindparam("k_direction"))
+    .values(vehicle_pks=None)
+)
+#: Vehicle primary keys in a day row: sorted, distinct, little-endian unsigned 32 bit (``vehicles.id`` is an INTEGER).
+_VEHICLE_DTYPE = np.dtype("<u4")
+
+
+def encode_vehicles(pks: Iterable[int]) -> bytes:
+    """Vehicle primary keys as ``rollup_segment_day.vehicle_pks`` holds them (sorted, each once)."""
+    array = np.unique(np.asarray(pks if isinstance(pks, np.ndarray) else list(pks), dtype=np.int64))
+    if array.size and (array[0] < 0 or array[-1] > np.iinfo(_VEHICLE_DTYPE).max):
+        raise ValueError(f"vehicle keys {array[0]}…{array[-1]} do not fit in 32 bits")
+    return array.astype(_VEHICLE_DTYPE).tobytes()
+
+
+def decode_vehicles(blob: bytes) -> npt.NDArray[np.int64]:
+    """The keys :func:`encode_vehicles` wrote, sorted."""
+    return np.frombuffer(blob, dtype=_VEHICLE_DTYPE).astype(np.int64)
 
 
 @dataclass(frozen=True)
@@ -157,7 +198,8 @@ class _DayChange:
 
 
 def _add_days(session: Session, increments: dict[DayKey, Increment], hour_increments: dict[HourKey, Increment],
-              low_threshold: float, zone: ZoneInfo, now: dt.datetime) -> dict[DayKey, _DayChange]:
+              vehicle_increments: dict[DayKey, set[int]], low_threshold: float, zone: ZoneInfo,
+              now: dt.datetime) -> dict[DayKey, _DayChange]:
     keys = sorted(increments)
     dialect, statements = _statements(session)
     session.execute(statements.insert_day, [
@@ -168,7 +210,7 @@ def _add_days(session: Session, increments: dict[DayKey, Increment], hour_increm
     ])
     # The rows, locked in key order on PostgreSQL (before they are changed).
     rows = session.execute(statements.days, key_params(dialect, keys, _DAY_KINDS)).all()
-    vehicles = _vehicles_of_days(session, keys, zone)
+    vehicles = _vehicles_after(session, rows, vehicle_increments, zone)
     hours_of_day: dict[DayKey, dict[int, Increment]] = defaultdict(dict)
     for (segment_id, day, hour, direction), add in hour_increments.items():
         hours_of_day[(segment_id, day, direction)][hour] = add
@@ -190,13 +232,34 @@ def _add_days(session: Session, increments: dict[DayKey, Increment], hour_increm
         stats_value, observed, low_hours = _merge_hours(row.hour_stats, int(row.low_hours), hours_of_day.get(key, {}), low_threshold)
         updates.append({"k_segment": key[0], "k_day": key[1], "k_direction": key[2],
                         "v_n_obs": row.n_obs + add.n_obs, "v_n_passes": row.n_passes + add.n_passes,
-                        "v_n_vehicles": vehicles.get(key, 0), "v_mu_min": min(row.mu_min, add.mu_min),
+                        "v_n_vehicles": len(vehicles[key]), "v_vehicle_pks": encode_vehicles(vehicles[key]),
+                        "v_mu_min": min(row.mu_min, add.mu_min),
                         "v_mu_p10": p10, "v_mu_median": medians[i], "v_low_hours": low_hours,
                         "v_mu_hist": encoded[i].tobytes(), "v_updated_at": now,
                         "v_observed_hours": observed, "v_hour_stats": stats_value})
         changes[key] = _DayChange(add.counts, new_day, int(p10 < low_threshold) - int(was_low))
     session.execute(_DAY_UPDATE, updates)
+    elsewhere = sorted(set(vehicle_increments) - set(increments))  # days a pass is on without an estimate there
+    if elsewhere:
+        session.execute(_DAY_FORGET_VEHICLES, [{"k_segment": s, "k_day": d, "k_direction": r} for s, d, r in elsewhere])
     return changes
+
+
+def _vehicles_after(session: Session, rows: Sequence[Row], added: dict[DayKey, set[int]],
+                    zone: ZoneInfo) -> dict[DayKey, Collection[int]]:
+    """Each day row's vehicles with the batch's: its kept set and the batch's passes' vehicles, or,
+    where the row does not know its set, a recount from the passes (the batch's are stored already)."""
+    out: dict[DayKey, Collection[int]] = {}
+    unknown: list[DayKey] = []
+    for row in rows:
+        key = (row.segment_id, row.local_day, row.direction)
+        if row.vehicle_pks is None:
+            unknown.append(key)
+        else:
+            out[key] = np.union1d(decode_vehicles(row.vehicle_pks), np.fromiter(added.get(key, ()), dtype=np.int64))
+    if unknown:
+        out.update(_vehicles_of_days(session, unknown, zone))
+    return out
 
 
 def _merge_hours(stored: bytes | None, low_hours: int, adds: dict[int, Increment],
@@ -219,10 +282,10 @@ def _merge_hours(stored: bytes | None, low_hours: int, adds: dict[int, Increment
     return value, observed, low_hours
 
 
-def _vehicles_of_days(session: Session, keys: Sequence[DayKey], zone: ZoneInfo) -> dict[DayKey, int]:
+def _vehicles_of_days(session: Session, keys: Sequence[DayKey], zone: ZoneInfo) -> dict[DayKey, set[int]]:
     """Distinct vehicles that were on each segment that local day (a pass counts on every day
     from the one it entered to the one it left: a pass across midnight is on both), per
-    direction and in ``both``."""
+    direction and in ``both``, recounted from the passes table."""
     days = {(s, d) for s, d, _ in keys}
     pairs = sorted(days | {(s, d - dt.timedelta(days=1)) for s, d in days})  # a pass entered the day before may end on the day
     seen: dict[DayKey, set[int]] = defaultdict(set)
@@ -241,7 +304,7 @@ def _vehicles_of_days(session: Session, keys: Sequence[DayKey], zone: ZoneInfo) 
                     seen[(segment_id, day, direction)].add(vehicle)
                     seen[(segment_id, day, "both")].add(vehicle)
                 day += dt.timedelta(days=1)
-    return {key: len(seen.get(key, ())) for key in keys}
+    return {key: seen.get(key, set()) for key in keys}
 
 
 _CUM = SegmentCumulativeRollup.__table__

@@ -1,6 +1,6 @@
 """Where the ingest worker's time goes (not a test): decode vs estimators vs storage, CPU per frame.
 
-    .venv/bin/python -m tests.bench.profile_ingest [--vehicles 100] [--seconds 40] [--warmup 15] [--database sqlite|postgresql]
+    .venv/bin/python -m tests.bench.profile_ingest [--vehicles 100] [--seconds 40] [--warmup 60] [--database sqlite|postgresql]
 
 The live worker is one thread, so its CPU time per frame fixes how many 1-frame/s vehicles one
 process can keep up with, whatever else the machine does. This runs that worker's code in this
@@ -8,7 +8,11 @@ process on the load test's frames (``adhesion fleet --prerecorded``: N vehicles 
 runs, each as itself), without Zenoh: each second's frames are decoded and handed to the
 production sink (``build_ingest``) in batches of ``--batch`` frames, like the live worker's
 0.25 s batches. The first ``--warmup`` seconds (every vehicle's estimators built, windows
-filling) are timed apart from the steady state.
+filling) are timed apart from the steady state. They must also cover the process's shared
+designs: the multiple-model filter banks are solved once per process for each 0.5 m/s of speed
+(about 17 ms each, two vehicle classes), the model-based filters per speed step likewise, and
+fleet vehicles reach new speeds for the first half minute or so; with a 15 s warm-up (the default
+until 2026-12-21) the "steady" figure still held them, about twice the estimators' steady cost.
 
 Printed, for the steady state: CPU ms per frame (``time.thread_time``) in decode, in the
 estimators (``VehicleStream.push``) and in the rest of the sink (ledger, estimates, passes,
@@ -169,7 +173,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--vehicles", type=int, default=100)
     parser.add_argument("--seconds", type=int, default=40, help="steady-state seconds timed")
-    parser.add_argument("--warmup", type=int, default=15, help="seconds first, timed apart (estimators built, windows filling)")
+    parser.add_argument("--warmup", type=int, default=60,
+                        help="seconds first, timed apart (estimators built, windows filling, the shared filter designs made)")
     parser.add_argument("--batch", type=int, default=0, help="frames per batch (default: a quarter of the vehicles, as at 0.25 s)")
     parser.add_argument("--database", choices=("sqlite", "postgresql"), default="sqlite")
     parser.add_argument("--channels", default=None, metavar="LIST",
