@@ -72,19 +72,18 @@ class RollupIncrements:
     vehicles: dict[DayKey, set[int]] = field(default_factory=lambda: defaultdict(set))
 
     def add_pass(self, segment_id: str, direction: str, local_times: Sequence[dt.datetime], mus: Sequence[float],
-                 vehicle_pk: int | None = None, days_on: tuple[dt.date, dt.date] | None = None) -> None:
+                 vehicle_pk: int, days_on: tuple[dt.date, dt.date]) -> None:
         """One pass's valid estimates (local time and μ each, in time order).
 
         A pass counts once in the hour and the day it entered (interfaces.md §3), and its
         estimates in the hours and days they fall in. ``vehicle_pk`` and ``days_on`` (the local
         days it entered and left) say whose pass it is and on which days it counts as a vehicle.
         """
-        if vehicle_pk is not None and days_on is not None:
-            day, last = days_on
-            while day <= last:
-                self.vehicles[(segment_id, day, direction)].add(vehicle_pk)
-                self.vehicles[(segment_id, day, "both")].add(vehicle_pk)
-                day += _DAY_SPAN
+        day, last = days_on
+        while day <= last:
+            self.vehicles[(segment_id, day, direction)].add(vehicle_pk)
+            self.vehicles[(segment_id, day, "both")].add(vehicle_pk)
+            day += _DAY_SPAN
         by_hour: dict[tuple[dt.date, int], list[float]] = defaultdict(list)
         for local, mu in zip(local_times, mus):
             by_hour[(local.date(), local.hour)].append(mu)
