@@ -1,6 +1,6 @@
 """The estimators' accuracy on a held-out simulated test set, scored as interfaces.md §4 defines.
 
-    .venv/bin/python docs/estimators/accuracy_report.py [--runs 8] [--classes mbv1 mk3-bt10] [--straight-calibration]
+    .venv/bin/python docs/estimators/accuracy_report.py [--runs 32] [--jobs 2] [--classes mbv1 mk3-bt10] [--straight-calibration]
 
 For each vehicle class and each setting of the simulator's unpublished low-adhesion creep-slope
 assumption, the estimators are calibrated on that setting's own calibration runs (straight and
@@ -10,12 +10,18 @@ test runs they never saw: other seeds (track and sensor noise), vehicles with ±
 mismatch against the estimators' model, speeds 60–200 km/h, gentle curves, leading end A or B,
 float32 or int16 payloads, dry rail with wet stretches and leaf patches. Every run goes through
 the same path as the service: recording → codec → per-vehicle estimators → fusion → placement.
-Writes docs/estimators/accuracy.md and docs/img/accuracy_*.png.
+Writes docs/estimators/accuracy.md and docs/img/accuracy_*.png. ``--jobs N`` scores N (class,
+setting) columns at a time, each in its own process; the report is the same whatever N.
+
+32 test runs per column by default (199–217 low passes: the standard error of a recall near 0.9
+is then 0.02; with the 8 runs used until 2026-12-21 it was 0.04, as large as the margins the
+report was read for).
 """
 
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import csv
 import datetime as dt
 import io
@@ -23,7 +29,7 @@ import json
 import math
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import matplotlib
@@ -158,6 +164,16 @@ def evaluate(vehicle_class: str, slope: float | None, n_runs: int, work: Path,
     return {name: combine(s) for name, s in scores.items()}, traces
 
 
+def score_column(vehicle_class: str, slope: float | None, exponent: float | None, seed0: int, n_runs: int,
+                 curvatures: tuple[float, ...]) -> tuple[dict[str, Score], TestRun, list[EstimateRecord]]:
+    """One (class, setting) column: its scores, and its first test run with the fused records (for the plot)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        scores, traces = evaluate(vehicle_class, slope, n_runs, Path(tmp), curvatures, slope_exponent=exponent, seed0=seed0)
+    run, records, _ = traces[0]
+    # (the plot needs none of the mismatched vehicle's parameters, which do not pickle)
+    return scores, replace(run, request=replace(run.request, vehicle=None)), records
+
+
 def plot_trace(run: TestRun, records: list[EstimateRecord], path: Path, title: str) -> None:
     c = np.array([r.chainage_m for r in records if r.chainage_m is not None])
     fig, ax = plt.subplots(figsize=(10, 3.6))
@@ -196,7 +212,8 @@ def table(scores: dict[str, Score]) -> list[str]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description="estimator accuracy report")
-    parser.add_argument("--runs", type=int, default=8, help="test runs per vehicle class and slope setting")
+    parser.add_argument("--runs", type=int, default=32, help="test runs per vehicle class and slope setting")
+    parser.add_argument("--jobs", type=int, default=1, help="columns (class, setting) scored at once, one process each")
     parser.add_argument("--classes", nargs="+", default=["mbv1", "mk3-bt10"])
     parser.add_argument("--straight-calibration", action="store_true",
                         help="calibrate on straight runs only (the report before the curvature axis)")
@@ -223,18 +240,21 @@ def main() -> None:
     if set(args.settings) != {tag for tag, *_ in SLOPE_SETTINGS.values()}:
         out += [f"Slope settings run: {', '.join(args.settings)} (of {len(SLOPE_SETTINGS)}).", ""]
     summary_json = {}
-    for vehicle_class in args.classes:
-        for label, (tag_name, slope, exponent, seed0) in SLOPE_SETTINGS.items():
-            if tag_name not in args.settings:
-                continue
-            with tempfile.TemporaryDirectory() as tmp:
-                scores, traces = evaluate(vehicle_class, slope, args.runs, Path(tmp), curvatures,
-                                          slope_exponent=exponent, seed0=seed0)
-            out += [f"## {vehicle_class}, low-adhesion slope assumption: {label}", "", *table(scores), ""]
-            print("\n".join(out[-len(scores) - 3:]), flush=True)
+    columns = [(vehicle_class, label, tag_name, slope, exponent, seed0)
+               for vehicle_class in args.classes
+               for label, (tag_name, slope, exponent, seed0) in SLOPE_SETTINGS.items() if tag_name in args.settings]
+    with concurrent.futures.ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        futures = [pool.submit(score_column, vehicle_class, slope, exponent, seed0, args.runs, curvatures)
+                   for vehicle_class, _, _, slope, exponent, seed0 in columns]
+        for (vehicle_class, label, tag_name, *_), future in zip(columns, futures, strict=True):  # in the report's order
+            scores, run, records = future.result()
+            fused = scores["fused"]
+            out += [f"## {vehicle_class}, low-adhesion slope assumption: {label}", "", *table(scores), "",
+                    f"Fused: {fused.low_passes} low and {fused.dry_passes} dry passes scored; the recall's binomial "
+                    f"standard error is {fused.recall_standard_error:.3f} (a lower bound: passes of one patch are not independent).", ""]
+            print("\n".join(out[-len(scores) - 5:]), flush=True)
             summary_json[f"{vehicle_class} / {label}"] = {k: v.summary() for k, v in scores.items()}
             tag = f"{vehicle_class}_{tag_name}"
-            run, records, _ = traces[0]
             default_out = args.out == ROOT / "docs" / "estimators" / "accuracy.md"
             image = (ROOT / "docs" / "img" if default_out else args.out.parent) / f"accuracy_{tag}.png"
             plot_trace(run, records, image, f"{vehicle_class}, {label}: {run.request.speed_kmh:.0f} km/h, end {run.request.leading_end}, {run.request.dtype}")

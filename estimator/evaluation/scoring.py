@@ -74,9 +74,29 @@ class Score:
         return p.truth_low_fraction <= 0.1
 
     @property
+    def low_passes(self) -> int:
+        """Scored passes that are truly low: the sample :attr:`recall` is a share of."""
+        return sum(self._low(p) for p in self._scored())
+
+    @property
+    def dry_passes(self) -> int:
+        """Scored dry passes: the sample :attr:`false_alarm_rate` is a share of."""
+        return sum(p.dry for p in self._scored())
+
+    @property
     def recall(self) -> float:
         low = [p for p in self._scored() if self._low(p)]
         return sum(p.estimate_mu < LOW_ADHESION_MU for p in low) / len(low) if low else math.nan
+
+    @property
+    def recall_standard_error(self) -> float:
+        """Binomial standard error of :attr:`recall`, √(r (1 − r) / n), as if the passes were independent.
+
+        Passes of one patch are not (they share its μ, speed and curve), so this is a lower bound on
+        how much a test set of this size can move the figure.
+        """
+        r, n = self.recall, self.low_passes
+        return math.sqrt(r * (1.0 - r) / n) if n else math.nan
 
     @property
     def precision(self) -> float:
@@ -111,7 +131,10 @@ class Score:
         return {
             "passes": float(len(self.passes)),
             "coverage": self.coverage,
+            "low_passes": float(self.low_passes),
+            "dry_passes": float(self.dry_passes),
             "recall": self.recall,
+            "recall_standard_error": self.recall_standard_error,
             "precision": self.precision,
             "false_alarm_rate": self.false_alarm_rate,
             "band_accuracy": self.band_accuracy,

@@ -40,6 +40,18 @@ def test_low_passes_and_dry_passes_are_counted() -> None:
     low = [p for p in score.passes if p.truth_low_fraction >= 0.9]
     assert [p.segment_from_m for p in low] == [1000.0, 1200.0, 1400.0]
     assert all(p.dry for p in score.passes if p.segment_from_m >= 1600.0 or p.segment_from_m < 1000.0)
+    assert score.low_passes == 3 and score.dry_passes == len(score.passes) - 3
+    assert score.recall_standard_error == 0.0  # every low pass found: no spread
+
+
+def test_recall_standard_error_is_binomial_over_the_low_passes() -> None:
+    run = truth()
+    estimates = perfect(run)
+    miss = (estimates.chainage_m >= 1000.0) & (estimates.chainage_m < 1200.0)  # the first low segment read dry
+    score = score_run(run, RunEstimates(estimates.time_s, estimates.chainage_m, np.where(miss, 0.3, estimates.mu)))
+    assert score.recall == pytest.approx(2 / 3)
+    assert score.recall_standard_error == pytest.approx(math.sqrt(2 / 3 * 1 / 3 / 3))
+    assert score.summary()["low_passes"] == 3.0
 
 
 def test_biased_estimates_raise_false_alarms_and_miss_bands() -> None:
