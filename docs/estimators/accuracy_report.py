@@ -11,7 +11,9 @@ mismatch against the estimators' model, speeds 60–200 km/h, gentle curves, lea
 float32 or int16 payloads, dry rail with wet stretches and leaf patches. Every run goes through
 the same path as the service: recording → codec → per-vehicle estimators → fusion → placement.
 Writes docs/estimators/accuracy.md and docs/img/accuracy_*.png. ``--jobs N`` scores N (class,
-setting) columns at a time, each in its own process; the report is the same whatever N.
+setting) columns at a time, each in its own process, on the same test runs whatever N. A column's
+figures can move by a pass with what its process ran before (docs/estimators/fusion.md, "A test
+set four times larger").
 
 32 test runs per column by default (199–217 low passes: the standard error of a recall near 0.9
 is then 0.02; with the 8 runs used until 2026-12-21 it was 0.04, as large as the margins the
@@ -247,7 +249,11 @@ def main() -> None:
         futures = [pool.submit(score_column, vehicle_class, slope, exponent, seed0, args.runs, curvatures)
                    for vehicle_class, _, _, slope, exponent, seed0 in columns]
         for (vehicle_class, label, tag_name, *_), future in zip(columns, futures, strict=True):  # in the report's order
-            scores, run, records = future.result()
+            try:
+                scores, run, records = future.result()
+            except BaseException:
+                pool.shutdown(cancel_futures=True)  # a failed column: do not wait for the queued ones
+                raise
             fused = scores["fused"]
             out += [f"## {vehicle_class}, low-adhesion slope assumption: {label}", "", *table(scores), "",
                     f"Fused: {fused.low_passes} low and {fused.dry_passes} dry passes scored; the recall's binomial "

@@ -69,6 +69,7 @@ def test_unplaced_or_abstaining_estimates_do_not_count() -> None:
     none = RunEstimates(estimates.time_s, np.full_like(estimates.chainage_m, np.nan), estimates.mu)
     score = score_run(run, none)
     assert score.coverage == 0.0 and math.isnan(score.recall)
+    assert score.low_passes == 0 and math.isnan(score.recall_standard_error)
 
 
 def test_decreasing_run_and_combination() -> None:
